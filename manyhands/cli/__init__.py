@@ -1,0 +1,1 @@
+"""The ``manyhands`` command line: one module per command group."""
