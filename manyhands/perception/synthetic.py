@@ -81,7 +81,9 @@ def synthesize_frame(
     world = cam - cam.mean(axis=0) + rng.normal(0.0, noise.world_std, cam.shape)
     if rng.random() < noise.gross_error:
         world = world + rng.normal(0.0, noise.gross_std, cam.shape)
-    image = np.column_stack([uv + rng.normal(0.0, noise.pixel_std, uv.shape), cam[:, 2] - cam[0, 2]])
+    # MediaPipe's relative depth, in pixel units like the detector reports it.
+    rel_z = (cam[:, 2] - cam[0, 2]) * camera.intrinsics[0, 0] / cam[0, 2]
+    image = np.column_stack([uv + rng.normal(0.0, noise.pixel_std, uv.shape), rel_z])
     depth = None
     if camera.has_depth:
         depth = cam[:, 2] - SKIN_TO_JOINT_DEPTH + rng.normal(0.0, noise.depth_std, len(cam))
