@@ -41,6 +41,11 @@ def test_model_structure():
     assert np.allclose(model.geom_size[palm_boxes, 2], 0.011)
     capsules = [g for g in range(model.ngeom) if model.geom(g).name.endswith("_bone")]
     assert len(capsules) == 15 and np.allclose(model.geom_size[capsules, 0], 0.010)
+    # Joint ranges are the human model's limits, in radians, and match the actuators'.
+    finger = [model.joint(n).id for joints in hand.finger_joints for n in joints]
+    assert np.allclose(model.jnt_range[finger], np.stack([POSE_LOWER.ravel(), POSE_UPPER.ravel()], 1))
+    acts = [model.actuator(a).id for a in hand.finger_actuators]
+    assert np.allclose(model.actuator_ctrlrange[acts], model.jnt_range[finger])
     # Masses and inertias of a real hand's order of magnitude.
     total = model.body_subtreemass[model.body("hand_root").id]
     assert 0.15 < total < 1.0

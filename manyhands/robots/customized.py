@@ -158,6 +158,7 @@ def build_customized_hand(shape: HandShape | np.ndarray | None = None, seed: int
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.iterations = 50
     spec.compiler.autolimits = True
+    spec.compiler.degree = False  # MjSpec reads angles in degrees unless told otherwise
 
     root = add_flying_root(spec)
     root.gravcomp = 1.0
