@@ -12,6 +12,7 @@ GROUPS = (
     "manyhands.cli.hands",
     "manyhands.cli.envs",
     "manyhands.cli.models",
+    "manyhands.cli.teleop",
     "manyhands.cli.perception",
     "manyhands.cli.demo",
 )

@@ -83,10 +83,10 @@ SHAPE_COMPONENTS: tuple[ShapeComponent, ...] = (
     ShapeComponent("finger_length", "phalanges of the four fingers, 4 % per SD"),
     ShapeComponent("thumb_length", "thumb metacarpal and phalanges, 6 % per SD"),
     ShapeComponent("thumb_base", "position of the thumb CMC joint, 8 % per SD"),
-    ShapeComponent("index_length", "index finger relative to the others, 3 % per SD"),
-    ShapeComponent("middle_length", "middle finger relative to the others, 3 % per SD"),
-    ShapeComponent("ring_length", "ring finger relative to the others, 3 % per SD"),
-    ShapeComponent("little_length", "little finger relative to the others, 5 % per SD"),
+    ShapeComponent("index_length", "index proximal and middle phalanges, 3 % per SD"),
+    ShapeComponent("middle_length", "middle proximal and middle phalanges, 2 % per SD"),
+    ShapeComponent("ring_length", "ring proximal and middle phalanges, 3 % per SD"),
+    ShapeComponent("little_length", "little proximal and middle phalanges, 5 % per SD"),
     ShapeComponent("phalanx_taper", "proximal phalanges longer, distal shorter, 4 % per SD"),
     ShapeComponent("palm_arch", "outer knuckles dropped palmar, 3 mm per SD at the little finger"),
 )
@@ -178,11 +178,16 @@ def _build_linear_map() -> tuple[np.ndarray, np.ndarray]:
     d = zero_o.copy()
     d[0] = 0.08 * offsets0[0]
     columns.append(component(d, zero_l))
-    # per-finger relative lengths
-    for finger, sd in (("index", 0.03), ("middle", 0.03), ("ring", 0.03), ("little", 0.05)):
+    # per-finger relative lengths, on the proximal and middle phalanges only: scaling
+    # all three made the four components sum exactly to ``finger_length`` (a null
+    # direction of the basis, so betas were not unique for a given skeleton); the
+    # distal phalanx varies least between hands. The middle finger's SD is 2 %, not
+    # 3 %: at -3 SD of 3 % it fell shorter than the index finger, which hands
+    # practically never show (the mean middle fingertip reaches 7 mm further).
+    for finger, sd in (("index", 0.03), ("middle", 0.02), ("ring", 0.03), ("little", 0.05)):
         d_l = zero_l.copy()
         f = FINGERS.index(finger)
-        d_l[f] = sd * lengths0[f]
+        d_l[f, :2] = sd * lengths0[f, :2]
         columns.append(component(zero_o, d_l))
     # phalanx taper (fingers only)
     d_l = zero_l.copy()

@@ -30,6 +30,7 @@ class TrackerConfig:
     max_wrist_step: float = 0.08  # m between frames (2 m/s at 25 fps) before a frame is a jump
     max_residual: float = 0.02  # m, mean keypoint residual above which a fit is not trusted
     fit_iterations: int = 6
+    init_sigma: float | None = 0.15  # rad: pull each frame's fit towards the last (steadier fingers)
 
 
 def mirror_frame(frame: LandmarkFrame) -> LandmarkFrame:
@@ -85,7 +86,10 @@ class HandTracker:
             return self._hold(frame)
         if frame.handedness == "Left":
             frame = mirror_frame(frame)
-        fit = fit_pose(frame.world, self.skeleton, init=self.last.pose, iterations=self.config.fit_iterations)
+        fit = fit_pose(
+            frame.world, self.skeleton, init=self.last.pose, iterations=self.config.fit_iterations,
+            init_sigma=self.config.init_sigma if self.last.tracking else None,
+        )
         confidence, betas = self.consistency(frame.world)
         if float(fit.residual_mean) > self.config.max_residual:
             return self._hold(frame, betas)

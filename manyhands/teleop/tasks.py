@@ -1,0 +1,18 @@
+"""Task names of the command line -> registered env ids."""
+
+from __future__ import annotations
+
+ENV_IDS = {"relocate": "manyhands/Relocate-v0", "flip": "manyhands/FlipMug-v0", "door": "manyhands/OpenDoor-v0"}
+RELOCATE_OBJECTS = ("tomato_soup_can", "potted_meat_can", "mustard_bottle")
+
+
+def env_id_and_kwargs(task: str, object_name: str | None = None) -> tuple[str, dict]:
+    """The env id and kwargs (``object`` for relocate) of a CLI task."""
+    if task not in ENV_IDS:
+        raise ValueError(f"unknown task {task!r}: use one of {', '.join(ENV_IDS)}")
+    kwargs: dict = {}
+    if task == "relocate":
+        kwargs["object"] = object_name or RELOCATE_OBJECTS[0]
+    elif object_name is not None:
+        raise ValueError(f"--object applies to the relocate task only, not {task!r}")
+    return ENV_IDS[task], kwargs

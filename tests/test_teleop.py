@@ -1,0 +1,108 @@
+"""The teleoperation loop end to end on a simple synthetic operator: calibration, control, recording."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import manyhands  # noqa: F401
+from manyhands.data.recording import read_episode
+from manyhands.hand.shape import HandShape
+from manyhands.perception.synthetic import DetectorNoise
+from manyhands.teleop.operator import OperatorConfig, ScriptedOperator, quat_to_rot
+from manyhands.teleop.scripts.base import HandTarget
+from manyhands.teleop.session import TeleopSession
+from manyhands.teleop.study import summarize
+
+SHAPE = HandShape.random(2)
+
+
+class ReachDown:
+    """Moves the wrist 10 cm forward and 5 cm down over a second and half-closes the fingers."""
+
+    duration = 2.0
+
+    def reset(self, env, rng):
+        self.start = np.asarray(env.wrist_pos, dtype=float)
+        self.rot = quat_to_rot(env.wrist_quat)
+
+    def __call__(self, env, t):
+        u = min(t, 1.0)
+        pose = np.zeros((15, 3))
+        pose[3:, 1] = 0.5 * u
+        return HandTarget(self.start + np.array([0.1, 0.0, -0.05]) * u, self.rot, pose)
+
+
+def _session(tmp_path, noise=None):
+    env = gym.make("manyhands/FlipMug-v0", hand="customized", hand_kwargs={"shape": SHAPE})
+    operator = ScriptedOperator("flip", SHAPE, seed=0, config=OperatorConfig(noise=noise or DetectorNoise()),
+                                script=ReachDown())
+    return TeleopSession(env, operator, out_dir=tmp_path, env_id="manyhands/FlipMug-v0"), env
+
+
+def test_robot_follows_the_operator_and_the_episode_is_recorded(tmp_path):
+    session, env = _session(tmp_path)
+    calibration = session.calibrate()
+    assert calibration.frames == 50
+    assert np.abs(calibration.shape.rest_skeleton().hand_length - SHAPE.rest_skeleton().hand_length) < 0.008
+    result = session.run_episode(seed=3)
+    raw = env.unwrapped
+    assert result.steps == raw.horizon and result.path is not None
+    # The wrist went where the operator's did: 10 cm forward, 5 cm down from the start.
+    wrist = raw.data.xpos[raw.model.body("hand_root").id]
+    assert np.linalg.norm(wrist - (np.asarray(raw.wrist_pos) + [0.1, 0.0, -0.05])) < 0.02
+    # Finger joints follow the half-closed pose (confidence-weighted PD, filtered);
+    # single joints are noisy (4 mm landmark noise), the fingers' mean is not.
+    flex = [raw.data.qpos[raw.model.joint(f"{f}_{j}_flex").qposadr[0]]
+            for f in ("index", "middle", "ring", "little") for j in ("mcp", "pip", "dip")]
+    assert 0.35 < np.mean(flex) < 0.7
+    episode = read_episode(result.path)
+    assert len(episode) == raw.horizon
+    assert episode.metadata.task == "manyhands/FlipMug-v0" and episode.metadata.seed == 3
+    assert np.allclose(episode.metadata.betas, calibration.shape.betas)
+    assert 0.5 < np.mean(episode["confidence"]) <= 1.0
+    assert episode.metadata.hand_mjcf.startswith("<mujoco")
+
+
+def test_lost_hand_holds_the_robot_still(tmp_path):
+    session, env = _session(tmp_path, DetectorNoise.none())
+    session.calibrate()
+    operator = session.source
+    # From now on the detector finds nothing: the robot must not move.
+    operator.config.noise = DetectorNoise(0, 0, 0, dropout=1.0, gross_error=0)
+    result = session.run_episode(seed=0)
+    episode = read_episode(result.path)
+    assert np.all(episode["confidence"] == 0.0)
+    raw = env.unwrapped
+    wrist = raw.data.xpos[raw.model.body("hand_root").id]
+    assert np.linalg.norm(wrist - np.asarray(raw.wrist_pos)) < 0.01
+
+
+def test_study_summary_and_cli(tmp_path, capsys):
+    from manyhands.cli.main import main
+
+    session, _ = _session(tmp_path)
+    session.calibrate()
+    for seed in range(2):
+        session.run_episode(seed=seed)
+    summary = summarize(tmp_path)
+    assert summary["episodes"] == 2 and 0.0 <= summary["success_rate"] <= 1.0
+    assert summary["per_episode"][0]["duration"] == pytest.approx(200 * 0.02)
+    assert main(["study", "summarize", str(tmp_path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["episodes"] == 2
+
+
+def test_replay_renders_the_recorded_states(tmp_path):
+    from manyhands.cli.main import main
+
+    session, _ = _session(tmp_path)
+    result = session.run_episode(seed=1)
+    video = tmp_path / "replay.mp4"
+    assert main(["replay", str(result.path), "--out", str(video)]) == 0
+    import imageio.v3 as iio
+
+    frames = iio.imread(video, index=None)
+    assert frames.shape[0] == 200 and frames.std() > 5
