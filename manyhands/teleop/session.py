@@ -117,6 +117,7 @@ class TeleopSession:
         self.results: list[EpisodeResult] = []
         self._last_landmarks: LandmarkFrame | None = None
         self._last_image: np.ndarray | None = None
+        self._detect_seconds = 0.0
         self._status = ViewStatus(task=env_id or self.env.task_name)
         if hasattr(source, "attach"):
             source.attach(self.env)
@@ -136,9 +137,11 @@ class TeleopSession:
             self._last_image = frame.rgb
             start = time.perf_counter()
             landmarks = self.detector.detect(frame)
-            self.timer.add("detection", time.perf_counter() - start)
+            self._detect_seconds = time.perf_counter() - start
+            self.timer.add("detection", self._detect_seconds)
         else:
             landmarks = frame
+            self._detect_seconds = 0.0
         self._last_landmarks = landmarks
         return landmarks
 
@@ -146,6 +149,11 @@ class TeleopSession:
         if self.sink is None or not self.config.view_every or frame_index % self.config.view_every:
             return None
         start = time.perf_counter()
+        if hasattr(self.sink, "publish"):
+            # A sink that draws the view itself (the browser console) takes the state, not a composed image.
+            command = self.sink.publish(self.env, self._status, self._last_image, self._last_landmarks)
+            self.timer.add("view", time.perf_counter() - start)
+            return command
         scene = self.env.render() if self.env.render_mode == "rgb_array" else np.zeros((480, 480, 3), np.uint8)
         image = compose_view(scene, self._last_image, self._last_landmarks, self._status)
         command = self.sink.show(image)
@@ -256,7 +264,10 @@ class TeleopSession:
                         writer.append(self._step_row(env, landmarks, hand, pos, rot, state_buf, info, reward))
                     if info.get("unstable"):
                         break
-                self.timer.add("control_sim", time.perf_counter() - t1)
+                t2 = time.perf_counter()
+                self.timer.add("control_sim", t2 - t1)
+                # Everything but the camera and the window, for the latency budget.
+                self.timer.add("pipeline", self._detect_seconds + (t2 - t0))
                 confidences.append(hand.confidence)
                 self._status.confidence, self._status.tracking = hand.confidence, hand.tracking
                 self._status.elapsed = steps * env.control_dt

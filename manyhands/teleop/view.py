@@ -74,7 +74,8 @@ def compose_view(
         size = landmarks.image_size if landmarks is not None and landmarks.image_size[0] else (640, 480)
         camera = np.full((size[1], size[0], 3), 28, np.uint8)
     camera = draw_landmarks(camera, landmarks)
-    cam_width = int(round(camera.shape[1] * height / camera.shape[0]))
+    # An even width: H.264 encoders refuse odd frame sizes.
+    cam_width = 2 * int(round(camera.shape[1] * height / camera.shape[0] / 2))
     camera = cv2.resize(camera, (cam_width, height), interpolation=cv2.INTER_AREA)
     top = np.concatenate([scene, camera], axis=1)
     panel = np.full((panel_height, top.shape[1], 3), 18, np.uint8)
@@ -103,7 +104,8 @@ def compose_view(
     text(f"time {status.elapsed:5.1f} s", x1, 28)
     text(status.stage, x1, 56, _GREEN)
     text(f"{status.fps:4.1f} fps   keys: s start  r reset  w save  d discard  q quit", x1, 82, _GREY, 0.45)
-    return np.concatenate([top, panel], axis=0)
+    out = np.concatenate([top, panel], axis=0)
+    return out[: out.shape[0] // 2 * 2, : out.shape[1] // 2 * 2]
 
 
 class VideoSink:

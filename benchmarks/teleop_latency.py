@@ -1,0 +1,119 @@
+"""Per-frame latency of the teleoperation loop, split by stage, on one core; prints JSON.
+
+Two runs of the real live loop (:class:`manyhands.teleop.session.TeleopSession`):
+
+* ``video``: a 720p video this script makes (a drawn open hand that MediaPipe
+  detects, held still for calibration, then moving), read by the video source,
+  detected by MediaPipe, then fitting, confidence PD and simulation, and the
+  operator view composed headless;
+* ``operator``: the scripted operator (landmarks straight from the synthetic
+  detector), for the stages after detection on real task motion.
+
+Stages: detection, fitting (pose fit + wrist pose + confidence), control_sim (the
+control steps of one 40 ms frame), view; ``pipeline`` = all but camera and view.
+Floors (issue 4): pipeline p95 <= 30 ms; stages after detection <= 5 ms; peak
+memory <= 1.5 GB.
+
+    MUJOCO_GL=egl python benchmarks/teleop_latency.py --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import tempfile
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import gymnasium as gym  # noqa: E402
+import imageio.v2 as imageio  # noqa: E402
+import numpy as np  # noqa: E402
+
+import manyhands  # noqa: E402, F401
+from manyhands.hand.shape import HandShape  # noqa: E402
+from manyhands.perception.drawn_hand import draw_open_hand, open_hand_landmarks  # noqa: E402
+
+
+def make_hand_video(path: Path, frames: int, still: int, size=(1280, 720), fps: float = 25.0) -> Path:
+    """A video of a drawn open hand: ``still`` frames held still, then a slow circle."""
+    with imageio.get_writer(str(path), fps=fps, macro_block_size=1, quality=8) as writer:
+        for i in range(frames):
+            phase = max(0, i - still) / fps
+            centre = (640 + 60 * np.sin(phase), 620 - 30 * (1 - np.cos(phase)))
+            pts = open_hand_landmarks(centre, scale=1.5)
+            image, _ = draw_open_hand(pts, seed=i, size=size)
+            writer.append_data(image)
+    return path
+
+
+def run_video(episodes: int, hand_model: Path | None, workdir: Path) -> dict:
+    """The loop on a 720p video through MediaPipe."""
+    from manyhands.perception.detector import HandDetector
+    from manyhands.perception.hand_model_file import fetch_hand_model
+    from manyhands.perception.sources import open_source
+    from manyhands.teleop.session import TeleopSession
+    from manyhands.teleop.view import VideoSink
+
+    env = gym.make("manyhands/Relocate-v0", object="tomato_soup_can", hand="customized",
+                   hand_kwargs={"shape": HandShape()}, render_mode="rgb_array")
+    steps = env.unwrapped.horizon * env.unwrapped.control_dt
+    video = make_hand_video(workdir / "hand_720p.mp4", frames=80 + int(episodes * steps * 25) + 10, still=80)
+    model = hand_model or fetch_hand_model(source="wheel",
+                                           wheel=os.environ.get("MANYHANDS_MEDIAPIPE_WHEEL") or None)[0]
+    detector = HandDetector(model, hand="any")
+    session = TeleopSession(env, open_source(f"video:{video}"), detector=detector, out_dir=workdir / "video",
+                            sink=VideoSink(workdir / "view.mp4"), env_id="manyhands/Relocate-v0")
+    session.calibrate()
+    for k in range(episodes):
+        session.run_episode(seed=k)
+    session.close()
+    return session.timer.summary()
+
+
+def run_operator(episodes: int, workdir: Path) -> dict:
+    """The loop on the scripted operator (no detector)."""
+    from manyhands.teleop.operator import ScriptedOperator
+    from manyhands.teleop.session import TeleopSession
+
+    shape = HandShape.random(0)
+    env = gym.make("manyhands/Relocate-v0", object="tomato_soup_can", hand="customized",
+                   hand_kwargs={"shape": shape})
+    session = TeleopSession(env, ScriptedOperator("relocate", shape, seed=0), out_dir=workdir / "operator",
+                            env_id="manyhands/Relocate-v0")
+    session.calibrate()
+    for k in range(episodes):
+        session.run_episode(seed=k)
+    session.close()
+    return session.timer.summary()
+
+
+def main() -> None:
+    """Run both benchmarks and print the JSON report."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=2)
+    parser.add_argument("--hand-model", type=Path)
+    parser.add_argument("--json", action="store_true", help="print only the JSON")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        workdir = Path(tmp)
+        video = run_video(args.episodes, args.hand_model, workdir)
+        operator = run_operator(args.episodes, workdir)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    after_detection = {k: video[k]["p95_ms"] for k in ("fitting", "control_sim") if k in video}
+    report = {
+        "video_720p": video,
+        "scripted_operator": operator,
+        "pipeline_p95_ms": video["pipeline"]["p95_ms"],
+        "after_detection_p95_ms": sum(after_detection.values()),
+        "peak_memory_mb": round(peak_mb, 1),
+        "floors": {"pipeline_p95_ms": 30.0, "after_detection_p95_ms": 5.0, "peak_memory_mb": 1536.0},
+    }
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
