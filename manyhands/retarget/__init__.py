@@ -1,0 +1,51 @@
+"""Keypoint retargeting from the customized hand (or raw landmarks) to any registered robot hand.
+
+Offline (the paper's translation step)::
+
+    from manyhands.retarget import retarget_trajectory, source_from_customized
+    result = retarget_trajectory(source_from_customized(customized_hand, qpos), "allegro")
+    result.q            # (T, 6 + 16): root joints then finger joints, hand order
+    result.joint_names, result.keypoint_error  # (T, K) metres
+
+Online (live teleoperation from MediaPipe landmarks)::
+
+    from manyhands.retarget import OnlineRetargeter
+    retargeter = OnlineRetargeter("svh", mode="dexpilot")
+    q_fingers = retargeter.retarget(landmarks)  # (21, 3) -> (20,), couplings applied
+"""
+
+from manyhands.retarget.config import MODES, RetargetConfig
+from manyhands.retarget.kinematics import HandKinematics
+from manyhands.retarget.online import OnlineFrame, OnlineRetargeter
+from manyhands.retarget.optimizer import (
+    ArmIK,
+    FrameSolution,
+    KeypointProblem,
+    RetargetResult,
+    SourceKeypoints,
+    flying_root_qpos,
+    palm_point,
+    position_problem,
+    retarget_trajectory,
+    source_from_customized,
+    wrist_frame,
+)
+
+__all__ = [
+    "MODES",
+    "ArmIK",
+    "FrameSolution",
+    "HandKinematics",
+    "KeypointProblem",
+    "OnlineFrame",
+    "OnlineRetargeter",
+    "RetargetConfig",
+    "RetargetResult",
+    "SourceKeypoints",
+    "flying_root_qpos",
+    "palm_point",
+    "position_problem",
+    "retarget_trajectory",
+    "source_from_customized",
+    "wrist_frame",
+]

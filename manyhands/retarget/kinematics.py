@@ -1,0 +1,164 @@
+"""A lean MuJoCo kinematics wrapper for one hand: joint vectors, keypoint positions, analytic Jacobians.
+
+Retargeting optimizes over a hand's *free* joints only: every joint listed in
+:attr:`RobotHand.couplings` follows its master (``q_joint = m q_master + offset``),
+so the SVH's 20 finger joints reduce to its 9 actuated DoF and Adroit's J0 joints
+follow J1. The wrapper keeps that as one affine map ``q = E x + c`` from the free
+vector ``x`` to the full joint vector ``q`` (root joints then finger joints, the
+hand's order), so a result always respects the couplings exactly.
+
+Keypoint Jacobians come from MuJoCo: ``mj_kinematics`` places the bodies and sites,
+``mj_comPos`` refreshes the joint motion axes (``cdof``) and subtree centres that
+``mj_jacSite`` reads -- ``mj_jacSite`` after ``mj_kinematics`` alone would use stale
+axes. The column map ``E`` turns MuJoCo's (3, nv) Jacobian into one over ``x``
+with a single matrix product. Everything runs on a private ``MjData``, so one
+instance per thread; none is shared.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+
+from manyhands.robots.base import RobotHand
+
+
+def _resolve_couplings(hand: RobotHand, names: Sequence[str]) -> dict[str, tuple[str, float, float]]:
+    """Map every coupled joint to (free master, multiplier, offset), following chains of couplings."""
+    direct = {c.joint: (c.master, float(c.multiplier), float(c.offset)) for c in hand.couplings}
+    resolved: dict[str, tuple[str, float, float]] = {}
+    for joint, (master, mult, off) in direct.items():
+        seen = {joint}
+        # A master may itself follow another joint: compose the affine maps.
+        while master in direct:
+            if master in seen:
+                raise ValueError(f"hand {hand.name!r}: coupling cycle through {master!r}")
+            seen.add(master)
+            m2, mult2, off2 = direct[master]
+            master, mult, off = m2, mult * mult2, mult * off2 + off
+        if joint in names and master not in names:
+            raise ValueError(
+                f"hand {hand.name!r}: joint {joint!r} follows {master!r}, which is not optimized"
+            )
+        resolved[joint] = (master, mult, off)
+    return resolved
+
+
+class HandKinematics:
+    """Keypoint forward kinematics and Jacobians of one hand over its free (uncoupled) joints."""
+
+    def __init__(self, hand: RobotHand, sites: Sequence[str], include_root: bool = False) -> None:
+        self.hand = hand
+        self.model = hand.compile()
+        self.data = mujoco.MjData(self.model)
+        self.include_root = include_root
+        m = self.model
+        self.joint_names: tuple[str, ...] = (tuple(hand.root_joints) if include_root else ()) + tuple(
+            hand.all_finger_joints
+        )
+        coupled = _resolve_couplings(hand, self.joint_names)
+        self.free_names: tuple[str, ...] = tuple(j for j in self.joint_names if j not in coupled)
+        free_index = {name: i for i, name in enumerate(self.free_names)}
+        n, nf = len(self.joint_names), len(self.free_names)
+
+        # q = E x + c over the joints we own; the hand's other joints stay at qpos0.
+        self.expand = np.zeros((n, nf))
+        self.offset = np.zeros(n)
+        for i, name in enumerate(self.joint_names):
+            if name in coupled:
+                master, mult, off = coupled[name]
+                self.expand[i, free_index[master]] = mult
+                self.offset[i] = off
+            else:
+                self.expand[i, free_index[name]] = 1.0
+        self.free_index = np.array([self.joint_names.index(name) for name in self.free_names], dtype=int)
+
+        joints = [m.joint(name) for name in self.joint_names]
+        scalar = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+        bad = [j.name for j in joints if int(m.jnt_type[j.id]) not in scalar]
+        if bad:
+            raise ValueError(f"hand {hand.name!r}: only hinge and slide joints can be retargeted, not {bad}")
+        self.qpos_adr = np.array([j.qposadr[0] for j in joints], dtype=int)
+        dof_adr = np.array([j.dofadr[0] for j in joints], dtype=int)
+        # MuJoCo's (3, nv) Jacobian @ dof_expand = the Jacobian over x.
+        self.dof_expand = np.zeros((m.nv, nf))
+        self.dof_expand[dof_adr] = self.expand
+
+        self.lower, self.upper = self._free_bounds(joints)
+        self.qpos0 = m.qpos0.copy()
+        self.site_names = tuple(sites)
+        self.site_ids = np.array([m.site(s).id for s in self.site_names], dtype=int)
+        self._jac = np.zeros((3 * len(self.site_ids), m.nv))
+        self._jac_rows = [self._jac[3 * k : 3 * k + 3] for k in range(len(self.site_ids))]
+        self.reset()
+
+    @property
+    def n_free(self) -> int:
+        """Number of optimized (free) joints."""
+        return len(self.free_names)
+
+    def _free_bounds(self, joints: list) -> tuple[np.ndarray, np.ndarray]:
+        """Box on x: each free joint's range, narrowed so every joint it drives stays in range."""
+        lo = np.full(self.n_free, -np.inf)
+        hi = np.full(self.n_free, np.inf)
+        for i, joint in enumerate(joints):
+            if not self.model.jnt_limited[joint.id]:
+                continue
+            jlo, jhi = self.model.jnt_range[joint.id]
+            k = int(np.flatnonzero(self.expand[i])[0])
+            mult, off = self.expand[i, k], self.offset[i]
+            # jlo <= mult x + off <= jhi, solved for x (the order flips for mult < 0).
+            a, b = sorted(((jlo - off) / mult, (jhi - off) / mult))
+            lo[k], hi[k] = max(lo[k], a), min(hi[k], b)
+        if np.any(lo > hi):
+            raise ValueError(f"hand {self.hand.name!r}: couplings leave a joint no feasible range")
+        return lo, hi
+
+    def reset(self) -> None:
+        """Put the private state back at the model's qpos0."""
+        self.data.qpos[:] = self.model.qpos0
+        mujoco.mj_kinematics(self.model, self.data)
+
+    def full(self, x: np.ndarray) -> np.ndarray:
+        """Free vector(s) (..., n_free) -> full joint vector(s) (..., n_joints), couplings applied."""
+        return np.asarray(x) @ self.expand.T + self.offset
+
+    def free(self, q: np.ndarray) -> np.ndarray:
+        """Full joint vector(s) (..., n_joints) -> the free entries (..., n_free)."""
+        return np.asarray(q)[..., self.free_index]
+
+    def clip(self, x: np.ndarray) -> np.ndarray:
+        """Project a free vector onto the joint box."""
+        return np.minimum(np.maximum(x, self.lower), self.upper)
+
+    def default_free(self) -> np.ndarray:
+        """The model's qpos0 as a free vector, projected into the bounds (the cold start)."""
+        return self.clip(self.free(self.qpos0[self.qpos_adr]))
+
+    def positions(self, x: np.ndarray) -> np.ndarray:
+        """World positions (K, 3) of the sites at free vector ``x`` (also updates the private state)."""
+        self.data.qpos[self.qpos_adr] = self.expand @ x + self.offset
+        mujoco.mj_kinematics(self.model, self.data)
+        return self.data.site_xpos[self.site_ids]
+
+    def jacobian(self) -> np.ndarray:
+        """Site Jacobian (3K, n_free) at the state of the last :meth:`positions` call."""
+        mujoco.mj_comPos(self.model, self.data)
+        for k, site in enumerate(self.site_ids):
+            mujoco.mj_jacSite(self.model, self.data, self._jac_rows[k], None, int(site))
+        return self._jac @ self.dof_expand
+
+    def body_pose(self, body: str) -> tuple[np.ndarray, np.ndarray]:
+        """World position (3,) and rotation (3, 3) of a body at the current state."""
+        b = self.model.body(body).id
+        return self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy()
+
+    def body_jacobian(self, body: str) -> tuple[np.ndarray, np.ndarray]:
+        """Translational and rotational Jacobians (3, n_free) each of a body's origin at the current state."""
+        mujoco.mj_comPos(self.model, self.data)
+        jacp = np.zeros((3, self.model.nv))
+        jacr = np.zeros((3, self.model.nv))
+        mujoco.mj_jacBody(self.model, self.data, jacp, jacr, self.model.body(body).id)
+        return jacp @ self.dof_expand, jacr @ self.dof_expand
