@@ -9,7 +9,7 @@ export MUJOCO_GL ?= egl
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet -e '.[test,learn]'
 	touch $@
 
 demo: $(BIN)/.installed  ## the main job on the embedded default (no camera, no download)
@@ -19,6 +19,7 @@ test: $(BIN)/.installed  ## the default (fast) test suite
 	$(BIN)/pytest -q
 
 test-slow: $(BIN)/.installed  ## the multi-minute tests too
+	$(BIN)/pip install --quiet -e '.[test,learn,cluster]'
 	$(BIN)/pytest -q -m "slow or not slow"
 
 lint: $(BIN)/.installed

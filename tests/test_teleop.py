@@ -106,3 +106,19 @@ def test_replay_renders_the_recorded_states(tmp_path):
 
     frames = iio.imread(video, index=None)
     assert frames.shape[0] == 200 and frames.std() > 5
+
+
+@pytest.mark.parametrize("hand", ["allegro", "svh"])
+def test_specified_hand_teleop_by_online_retargeting(tmp_path, hand):
+    env = gym.make("manyhands/FlipMug-v0", hand=hand)
+    operator = ScriptedOperator("flip", SHAPE, seed=0, script=ReachDown())
+    session = TeleopSession(env, operator, out_dir=tmp_path, env_id="manyhands/FlipMug-v0",
+                            env_kwargs={"hand": hand})
+    result = session.run_episode(seed=1)
+    raw = env.unwrapped
+    wrist = raw.data.xpos[raw.model.body("hand_root").id]
+    assert np.linalg.norm(wrist - (np.asarray(raw.wrist_pos) + [0.1, 0.0, -0.05])) < 0.02
+    # The half-closed human hand curls the robot's fingers too.
+    flexed = [raw.data.qpos[raw.model.jnt_qposadr[raw.model.joint(j).id]] for j in raw.hand.finger_joints[1]]
+    assert max(flexed) > 0.2
+    assert read_episode(result.path).metadata.env_kwargs["hand"] == hand

@@ -52,17 +52,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _task_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", choices=TASKS, required=True)
     p.add_argument("--object", help="relocate: tomato_soup_can | potted_meat_can | mustard_bottle")
+    p.add_argument("--hand", default="customized",
+                   help="customized (the operator's own hand, no retargeting) or a specified hand "
+                        "(allegro, svh, adroit, ...: online retargeting, the paper's baseline)")
 
 
-def _make_env(task: str, object_name: str | None, shape, render: bool):
+def _make_env(task: str, object_name: str | None, shape, render: bool, hand: str = "customized"):
     import gymnasium as gym
 
     import manyhands  # noqa: F401  (registers the envs)
     from manyhands.teleop.tasks import env_id_and_kwargs
 
     env_id, kwargs = env_id_and_kwargs(task, object_name)
-    env = gym.make(env_id, hand="customized", hand_kwargs={"shape": shape}, **kwargs,
+    hand_kwargs = {"shape": shape} if hand == "customized" else {}
+    env = gym.make(env_id, hand=hand, hand_kwargs=hand_kwargs, **kwargs,
                    render_mode="rgb_array" if render else None)
+    kwargs = {**kwargs, "hand": hand}
     return env, env_id, kwargs
 
 
@@ -77,7 +82,7 @@ def _operator(args: argparse.Namespace) -> int:
     from manyhands.teleop.view import VideoSink
 
     shape = HandShape.random(args.seed)
-    env, env_id, kwargs = _make_env(args.task, args.object, shape, render=args.video)
+    env, env_id, kwargs = _make_env(args.task, args.object, shape, render=args.video, hand=args.hand)
     config = OperatorConfig(noise=DetectorNoise.none() if args.no_noise else DetectorNoise())
     operator = ScriptedOperator(args.task, shape, seed=args.seed, config=config)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -140,7 +145,7 @@ def _teleop(args: argparse.Namespace) -> int:
     calibration = session.calibrate()
     calibration.save(args.out / "calibration.json")
     env.close()
-    env, env_id, kwargs = _make_env(args.task, args.object, calibration.shape, render=True)
+    env, env_id, kwargs = _make_env(args.task, args.object, calibration.shape, render=True, hand=args.hand)
     session = TeleopSession(env, source, detector=detector, out_dir=args.out, sink=sink, config=config,
                             calibration=calibration, env_id=env_id, env_kwargs=kwargs)
     results = []
@@ -167,7 +172,7 @@ def _replay(args: argparse.Namespace) -> int:
     episode = read_episode(args.file)
     meta = episode.metadata
     kwargs = dict(meta.env_kwargs)
-    if meta.betas is not None:
+    if meta.betas is not None and kwargs.get("hand", "customized") == "customized":
         kwargs.update(hand="customized", hand_kwargs={"shape": HandShape(meta.betas)})
     env = gym.make(meta.task, **kwargs, render_mode="rgb_array", render_camera=args.camera)
     raw = env.unwrapped

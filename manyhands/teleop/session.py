@@ -220,6 +220,12 @@ class TeleopSession:
         if hasattr(self.source, "begin_episode"):
             self.source.begin_episode(np.random.default_rng(seed))
         tracker = HandTracker(self.calibration, TrackerConfig(**{**self.config.tracker.__dict__, "rate_hz": self.fps}))
+        driver = None
+        if env.hand.name != "customized":
+            # A specified hand: the paper's baseline, online retargeting every frame.
+            from manyhands.teleop.specified import SpecifiedHandDriver
+
+            driver = SpecifiedHandDriver(env, tracker.skeleton)
         start_rot = quat_to_rot(env.wrist_quat)
         alignment = SceneAlignment.from_calibration(
             self.calibration, np.asarray(env.wrist_pos, dtype=float), start_rot, self.config.motion_scale
@@ -250,7 +256,7 @@ class TeleopSession:
                 quat = np.zeros(4)
                 mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot).ravel())
                 root_target = np.r_[pos, quat]
-                fingers = hand.pose.reshape(-1)
+                fingers = hand.pose.reshape(-1) if driver is None else driver.finger_targets(hand)
                 # Control steps until simulated time catches up with the frame clock.
                 frame_end = (frame_index + 1) / self.fps
                 while steps < horizon and steps * env.control_dt < frame_end - 1e-9:

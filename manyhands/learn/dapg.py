@@ -1,0 +1,64 @@
+"""DAPG (Rajeswaran et al. 2018), the paper's imitation algorithm: NPG on an augmented batch.
+
+The paper's gradient is
+
+    g_aug = sum_{(s,a) ~ pi} grad log pi(a|s) A(s,a)
+          + sum_{(s,a) ~ demos} grad log pi(a|s) lambda0 lambda1^k max_{(s',a') ~ pi} A(s',a')
+
+at iteration k. DAPG changes nothing of NPG's update: :meth:`DAPG.build_batch`
+adds the demonstrations as the batch's extra log-likelihood term with that
+weight, and :meth:`NPG.update_policy` follows it (the Fisher matrix is still
+estimated on the policy's own states). Training starts from behaviour cloning
+on the same demonstrations (:mod:`manyhands.learn.bc`, done by the runner).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from manyhands.learn.npg import NPG, NPGArgs, PolicyBatch
+from manyhands.learn.policies import GaussianMLPPolicy, ValueMLP
+from manyhands.learn.sampler import Trajectory
+
+
+@dataclass
+class DAPGArgs(NPGArgs):
+    """Hyper-parameters of DAPG (NPG's, plus the demo weight schedule)."""
+
+    lambda0: float = 0.1
+    """initial weight of the demo term, relative to the largest advantage"""
+    lambda1: float = 0.95
+    """per-iteration decay of the demo weight (the demos fade out as RL takes over)"""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.lambda0 < 0 or not 0 < self.lambda1 <= 1:
+            raise ValueError(f"lambda0 must be >= 0 and lambda1 in (0, 1], got {self.lambda0}, {self.lambda1}")
+
+
+def demo_weight(lambda0: float, lambda1: float, iteration: int, advantages: torch.Tensor) -> float:
+    """The weight lambda0 * lambda1^k * max A of every demonstration sample at iteration k."""
+    return lambda0 * lambda1**iteration * float(advantages.max())
+
+
+class DAPG(NPG):
+    """NPG whose batches carry the demonstrations as an extra, decaying log-likelihood term."""
+
+    args: DAPGArgs
+
+    def __init__(self, policy: GaussianMLPPolicy, value: ValueMLP, args: DAPGArgs, horizon: int,
+                 demo_obs: np.ndarray, demo_actions: np.ndarray, seed: int = 0) -> None:
+        super().__init__(policy, value, args, horizon, seed)
+        self.demo_obs = torch.as_tensor(demo_obs, dtype=torch.float32)
+        self.demo_actions = torch.as_tensor(demo_actions, dtype=torch.float32)
+
+    def build_batch(self, paths: Sequence[Trajectory], iteration: int) -> PolicyBatch:
+        """NPG's batch plus the demonstrations weighted by :func:`demo_weight`."""
+        batch = super().build_batch(paths, iteration)
+        w = demo_weight(self.args.lambda0, self.args.lambda1, iteration, batch.advantages)
+        return replace(batch, extra_obs=self.demo_obs, extra_actions=self.demo_actions,
+                       extra_weights=torch.full((self.demo_obs.shape[0],), w, dtype=torch.float32))

@@ -1,0 +1,120 @@
+"""How the learners build environments: a picklable :class:`EnvSpec`, and the Adroit reward fix.
+
+Any Gymnasium id works (``manyhands/Relocate-v0``, ``AdroitHandDoor-v1``,
+``Pendulum-v1``...). The spec is plain data so that rollout worker processes (and
+Ray workers on other machines) build their own copy of the env.
+
+## gymnasium-robotics Adroit reward sign (``AdroitDAPGRewardSign``)
+In gymnasium-robotics <= 1.4.2 the dense rewards of ``AdroitHandDoor-v1``,
+``AdroitHandRelocate-v1`` and ``AdroitHandHammer-v1`` carry ``+0.1 |palm - x|``
+(x = handle, object, hammer) where DAPG's original tasks had ``-0.1 |palm - x|``
+(their PR #220; the fixed v2 is not on PyPI yet). A policy gradient then learns
+to move the hand away. The wrapper subtracts ``0.2 |palm - x|`` from each dense
+reward, which restores the original reward exactly, and echoes the correction in
+``info["reward_sign_fix"]``. :meth:`EnvSpec.make` applies it on those ids unless
+``fix_adroit_reward=False``; sparse variants are left alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+import manyhands  # noqa: F401  (registers the manyhands ids in this process, worker processes included)
+
+# Adroit v1 ids with the sign bug -> (site of the palm, how to find the other point).
+_ADROIT_SIGN_BUG: dict[str, str] = {
+    "AdroitHandDoor-v1": "door",
+    "AdroitHandDoorDense-v1": "door",
+    "AdroitHandRelocate-v1": "relocate",
+    "AdroitHandRelocateDense-v1": "relocate",
+    "AdroitHandHammer-v1": "hammer",
+    "AdroitHandHammerDense-v1": "hammer",
+}
+
+
+class AdroitDAPGRewardSign(gymnasium.Wrapper):
+    """Restore DAPG's ``-0.1 |palm - target|`` term in gymnasium-robotics' Adroit v1 dense rewards."""
+
+    def __init__(self, env: gymnasium.Env, task: str) -> None:
+        super().__init__(env)
+        if task not in ("door", "relocate", "hammer"):
+            raise ValueError(f"unknown Adroit task {task!r}")
+        self.task = task
+
+    def _palm_distance(self) -> float:
+        """|palm - handle / object / hammer| in the current state (the buggy term's distance)."""
+        raw = self.env.unwrapped
+        data = raw.data
+        if self.task == "door":
+            palm, other = data.site_xpos[raw.grasp_site_id], data.site_xpos[raw.handle_site_id]
+        else:  # relocate and hammer both use the object body and the S_grasp site
+            palm, other = data.site_xpos[raw.S_grasp_site_id], data.xpos[raw.obj_body_id]
+        return float(np.linalg.norm(palm - other))
+
+    def step(self, action):
+        """Step, then replace +0.1 d by -0.1 d in the dense reward."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if not getattr(self.env.unwrapped, "sparse_reward", False):
+            fix = -0.2 * self._palm_distance()
+            reward = float(reward) + fix
+            info = {**info, "reward_sign_fix": fix}
+        return obs, reward, terminated, truncated, info
+
+
+@dataclass
+class EnvSpec:
+    """Everything needed to rebuild the training env in any process."""
+
+    env_id: str
+    """a Gymnasium id"""
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    """keyword arguments of ``gymnasium.make`` (e.g. ``object``, ``hand``, dynamics scales)"""
+    max_episode_steps: int | None = None
+    """override of the registered horizon (None keeps it)"""
+    fix_adroit_reward: bool = True
+    """wrap the gymnasium-robotics Adroit v1 envs with :class:`AdroitDAPGRewardSign`"""
+
+    def make(self) -> gymnasium.Env:
+        """Build the env (with the reward-sign fix where it applies)."""
+        if self.env_id.startswith("Adroit"):
+            import gymnasium_robotics
+
+            gymnasium.register_envs(gymnasium_robotics)
+        kwargs = dict(self.kwargs)
+        if self.max_episode_steps is not None:
+            kwargs["max_episode_steps"] = self.max_episode_steps
+        env = gymnasium.make(self.env_id, **kwargs)
+        task = _ADROIT_SIGN_BUG.get(self.env_id)
+        if task is not None and self.fix_adroit_reward:
+            env = AdroitDAPGRewardSign(env, task)
+        return env
+
+    def horizon(self) -> int:
+        """The episode length the env is truncated at."""
+        if self.max_episode_steps is not None:
+            return self.max_episode_steps
+        spec = gymnasium.spec(self.env_id) if not self.env_id.startswith("Adroit") else None
+        if spec is None:
+            env = self.make()
+            steps = env.spec.max_episode_steps if env.spec else None
+            env.close()
+        else:
+            steps = spec.max_episode_steps
+        if steps is None:
+            raise ValueError(f"{self.env_id} has no time limit: give max_episode_steps")
+        return int(steps)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (for run configs)."""
+        return {"env_id": self.env_id, "kwargs": self.kwargs, "max_episode_steps": self.max_episode_steps,
+                "fix_adroit_reward": self.fix_adroit_reward}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EnvSpec:
+        """Inverse of :meth:`to_dict`."""
+        return cls(data["env_id"], dict(data.get("kwargs") or {}), data.get("max_episode_steps"),
+                   bool(data.get("fix_adroit_reward", True)))

@@ -1,0 +1,240 @@
+"""Natural policy gradient (Kakade 2001; mjrl's NPG with its defaults), read top to bottom.
+
+One iteration, given the trajectories sampled by the current policy:
+
+1. :meth:`NPG.build_batch` -- advantages by GAE (gamma 0.995, lambda 0.97) with the
+   current value function, normalized to zero mean and unit std;
+2. :meth:`NPG.update_policy` -- the vanilla policy gradient g of the surrogate
+   ``sum_i ratio_i A_i / N`` (plus, if the batch carries one, an extra weighted
+   log-likelihood term: this is where DAPG adds its demonstrations), the natural
+   direction d = F^-1 g by 10 conjugate-gradient iterations on Fisher-vector
+   products (damping 1e-4), and the normalized step theta += sqrt(delta / g.d) d
+   with delta = 0.05;
+3. :meth:`NPG.fit_value` -- the value MLP regressed on discounted returns.
+
+The Fisher matrix is the Hessian of the mean KL between the old and the new
+policy at the old parameters (the exact Fisher of a Gaussian policy, computed by
+double back-propagation, never formed).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from manyhands.learn.policies import GaussianMLPPolicy, ValueMLP, flat_params, set_flat_params
+from manyhands.learn.sampler import Trajectory
+
+
+@dataclass
+class NPGArgs:
+    """Hyper-parameters of NPG (mjrl's defaults for the DAPG hand tasks)."""
+
+    gamma: float = 0.995
+    """discount factor"""
+    gae_lambda: float = 0.97
+    """GAE lambda (bias-variance trade-off of the advantages)"""
+    step_size: float = 0.05
+    """normalized step delta: the update has g^T F^-1 g-normalized length sqrt(delta)"""
+    cg_iters: int = 10
+    """conjugate-gradient iterations for F^-1 g"""
+    cg_damping: float = 1e-4
+    """Tikhonov damping added to the Fisher matrix (F + damping I)"""
+    fisher_subsample: int = 1
+    """estimate the Fisher on every k-th state (1: all, as mjrl; OpenAI baselines' TRPO uses 5)"""
+    vf_epochs: int = 2
+    """passes over the batch when fitting the value function"""
+    vf_batch_size: int = 64
+    """minibatch size of the value fit"""
+    vf_lr: float = 1e-3
+    """Adam learning rate of the value fit"""
+
+    def __post_init__(self) -> None:
+        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            raise ValueError(f"gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
+        if self.step_size <= 0 or self.cg_iters < 1 or self.cg_damping < 0 or self.fisher_subsample < 1:
+            raise ValueError("step_size, cg_iters and fisher_subsample must be positive, cg_damping non-negative")
+
+
+@dataclass
+class PolicyBatch:
+    """What one policy update needs: on-policy samples, and an optional extra weighted term."""
+
+    obs: torch.Tensor
+    """(N, obs_dim) states visited by the current policy (also where the Fisher is estimated)"""
+    actions: torch.Tensor
+    """(N, act_dim) actions taken there"""
+    advantages: torch.Tensor
+    """(N,) normalized advantages"""
+    extra_obs: torch.Tensor | None = None
+    """(M, obs_dim) states of an extra log-likelihood term (DAPG: the demonstrations)"""
+    extra_actions: torch.Tensor | None = None
+    """(M, act_dim) actions of that term"""
+    extra_weights: torch.Tensor | None = None
+    """(M,) per-sample weights of that term (DAPG: lambda0 lambda1^k max A)"""
+
+
+def discounted_returns(rewards: np.ndarray, gamma: float, bootstrap: float = 0.0) -> np.ndarray:
+    """Returns-to-go sum_k gamma^k r_{t+k} (+ gamma^(T-t) bootstrap) for one trajectory."""
+    out = np.empty(len(rewards), dtype=np.float64)
+    running = bootstrap
+    for t in range(len(rewards) - 1, -1, -1):
+        running = rewards[t] + gamma * running
+        out[t] = running
+    return out
+
+
+def gae(rewards: np.ndarray, values: np.ndarray, gamma: float, lam: float, last_value: float = 0.0) -> np.ndarray:
+    """Generalized advantage estimates of one trajectory (Schulman et al. 2016).
+
+    ``values[t]`` is V(s_t); ``last_value`` is V of the state after the last step
+    (0 when the episode terminated, the value estimate when a time limit cut it).
+    """
+    next_values = np.append(values[1:], last_value)
+    deltas = rewards + gamma * next_values - values
+    return discounted_returns(deltas, gamma * lam)
+
+
+def conjugate_gradient(matvec: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iters: int,
+                       residual_tol: float = 1e-10) -> torch.Tensor:
+    """Approximately solve A x = b for a symmetric positive definite A given only x -> A x."""
+    x = torch.zeros_like(b)
+    r = b.clone()
+    p = b.clone()
+    rr = r.dot(r)
+    for _ in range(iters):
+        if rr <= residual_tol:
+            break
+        ap = matvec(p)
+        alpha = rr / p.dot(ap)
+        x += alpha * p
+        r -= alpha * ap
+        rr_new = r.dot(r)
+        p = r + (rr_new / rr) * p
+        rr = rr_new
+    return x
+
+
+class NPG:
+    """Natural policy gradient on a Gaussian MLP policy with a learned value baseline."""
+
+    def __init__(self, policy: GaussianMLPPolicy, value: ValueMLP, args: NPGArgs, horizon: int, seed: int = 0) -> None:
+        self.policy, self.value, self.args, self.horizon = policy, value, args, horizon
+        self.value_optimizer = torch.optim.Adam(value.parameters(), lr=args.vf_lr)
+        self.seed = seed
+
+    # ---- 1. the batch -------------------------------------------------------
+    def _values(self, traj: Trajectory) -> tuple[np.ndarray, float]:
+        """V(s_t) along a trajectory, and the bootstrap value after its last step."""
+        obs = torch.as_tensor(np.vstack([traj.obs, traj.last_obs[None]]), dtype=torch.float32)
+        t = torch.arange(len(traj.obs) + 1, dtype=torch.float32) / self.horizon
+        with torch.no_grad():
+            v = self.value(obs, t).double().numpy()
+        return v[:-1], (0.0 if traj.terminated else float(v[-1]))
+
+    def build_batch(self, paths: Sequence[Trajectory], iteration: int) -> PolicyBatch:
+        """On-policy samples with normalized GAE advantages (``iteration`` is unused by NPG)."""
+        advantages = []
+        for traj in paths:
+            values, last = self._values(traj)
+            advantages.append(gae(traj.rewards, values, self.args.gamma, self.args.gae_lambda, last))
+        adv = np.concatenate(advantages)
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        return PolicyBatch(
+            obs=torch.as_tensor(np.concatenate([p.obs for p in paths]), dtype=torch.float32),
+            actions=torch.as_tensor(np.concatenate([p.actions for p in paths]), dtype=torch.float32),
+            advantages=torch.as_tensor(adv, dtype=torch.float32),
+        )
+
+    # ---- 2. the policy update ----------------------------------------------
+    def surrogate(self, batch: PolicyBatch, old_logp: torch.Tensor, old_logp_extra: torch.Tensor | None) -> torch.Tensor:
+        """sum_i ratio_i A_i / N (+ sum_j ratio_j w_j / N): its gradient at theta_old is g (or g_aug)."""
+        n = batch.obs.shape[0]
+        ratio = (self.policy.log_prob(batch.obs, batch.actions) - old_logp).exp()
+        value = (ratio * batch.advantages).sum() / n
+        if batch.extra_obs is not None:
+            # Kept as a separate term so that zero weights leave the gradient bit-identical.
+            ratio_extra = (self.policy.log_prob(batch.extra_obs, batch.extra_actions) - old_logp_extra).exp()
+            value = value + (ratio_extra * batch.extra_weights).sum() / n
+        return value
+
+    def fisher_operator(self, obs: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+        """v -> (F + damping I) v, F the Hessian of the mean KL(pi_old || pi) at the current parameters.
+
+        The KL's gradient graph is built once; each product is then one backward
+        pass through it (CG calls this 10 times per update).
+        """
+        obs = obs[:: self.args.fisher_subsample]
+        params = [p for p in self.policy.parameters() if p.requires_grad]
+        with torch.no_grad():
+            old_mean, old_log_std = self.policy.mean(obs), self.policy.clamped_log_std().clone()
+        kl = self.policy.kl_from(obs, old_mean, old_log_std)
+        flat = torch.cat([g.reshape(-1) for g in torch.autograd.grad(kl, params, create_graph=True)])
+
+        def product(vector: torch.Tensor) -> torch.Tensor:
+            hvp = torch.autograd.grad(flat.dot(vector), params, retain_graph=True)
+            return torch.cat([h.reshape(-1) for h in hvp]) + self.args.cg_damping * vector
+
+        return product
+
+    def fisher_vector_product(self, obs: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
+        """(F + damping I) v for a single vector (see :meth:`fisher_operator`)."""
+        return self.fisher_operator(obs)(vector)
+
+    def update_policy(self, batch: PolicyBatch) -> dict[str, float]:
+        """One natural-gradient step on ``batch``; returns diagnostics (surrogate gain, KL, step)."""
+        with torch.no_grad():
+            old_logp = self.policy.log_prob(batch.obs, batch.actions)
+            old_logp_extra = (None if batch.extra_obs is None
+                              else self.policy.log_prob(batch.extra_obs, batch.extra_actions))
+            old_mean, old_log_std = self.policy.mean(batch.obs), self.policy.clamped_log_std().clone()
+        params = [p for p in self.policy.parameters() if p.requires_grad]
+        surr = self.surrogate(batch, old_logp, old_logp_extra)
+        grad = torch.cat([g.reshape(-1) for g in torch.autograd.grad(surr, params)])
+        fisher = self.fisher_operator(batch.obs)
+        direction = conjugate_gradient(fisher, grad, self.args.cg_iters)
+        old_params = flat_params(self.policy)
+        stats = self._apply_step(batch, old_params, grad, direction, fisher, old_logp, old_logp_extra)
+        self.policy.floor_log_std_()
+        with torch.no_grad():
+            stats["kl"] = float(self.policy.kl_from(batch.obs, old_mean, old_log_std))
+            stats["surrogate_gain"] = float(self.surrogate(batch, old_logp, old_logp_extra) - surr.detach())
+        stats["grad_norm"] = float(grad.norm())
+        return stats
+
+    def _apply_step(self, batch: PolicyBatch, old_params: torch.Tensor, grad: torch.Tensor,
+                    direction: torch.Tensor, fisher: Callable[[torch.Tensor], torch.Tensor],
+                    old_logp: torch.Tensor, old_logp_extra: torch.Tensor | None) -> dict[str, float]:
+        """NPG's normalized step: alpha = sqrt(delta / g.F^-1 g) (TRPO replaces this)."""
+        alpha = float(torch.sqrt(self.args.step_size / (grad.dot(direction).abs() + 1e-20)))
+        set_flat_params(self.policy, old_params + alpha * direction)
+        return {"step_alpha": alpha}
+
+    # ---- 3. the value fit ---------------------------------------------------
+    def fit_value(self, paths: Sequence[Trajectory], iteration: int) -> float:
+        """Regress V on discounted returns (Adam, minibatches); returns the mean squared error after."""
+        obs = torch.as_tensor(np.concatenate([p.obs for p in paths]), dtype=torch.float32)
+        t = torch.as_tensor(np.concatenate([np.arange(len(p.obs)) for p in paths]), dtype=torch.float32) / self.horizon
+        ret = torch.as_tensor(np.concatenate([discounted_returns(p.rewards, self.args.gamma) for p in paths]),
+                              dtype=torch.float32)
+        if not bool(self.value.scale_fitted):
+            # Fit the output scale once: targets of O(1) whatever the task's reward scale.
+            self.value.return_scale.fill_(float(ret.abs().mean().clamp_min(1e-3)))
+            self.value.scale_fitted.fill_(True)
+        # The minibatch order depends only on (seed, iteration): a resumed run repeats it.
+        generator = torch.Generator().manual_seed(self.seed * 100_003 + iteration)
+        n = obs.shape[0]
+        for _ in range(self.args.vf_epochs):
+            order = torch.randperm(n, generator=generator)
+            for start in range(0, n, self.args.vf_batch_size):
+                idx = order[start:start + self.args.vf_batch_size]
+                pred = self.value(obs[idx], t[idx])
+                loss = (((pred - ret[idx]) / self.value.return_scale) ** 2).mean()
+                self.value_optimizer.zero_grad()
+                loss.backward()
+                self.value_optimizer.step()
+        with torch.no_grad():
+            return float(((self.value(obs, t) - ret) ** 2).mean())

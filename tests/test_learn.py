@@ -1,0 +1,364 @@
+"""Tests of manyhands.learn: the algorithms' maths, the sampler's reproducibility, the CLI end to end."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from manyhands.cli.main import main
+from manyhands.learn.bc import BCArgs, behaviour_clone
+from manyhands.learn.dapg import DAPG, DAPGArgs, demo_weight
+from manyhands.learn.demos import Demos, check_spaces, load_demos, save_npz
+from manyhands.learn.envs import EnvSpec
+from manyhands.learn.npg import NPG, NPGArgs, PolicyBatch, conjugate_gradient, gae
+from manyhands.learn.policies import GaussianMLPPolicy, ValueMLP, flat_params, policy_arrays
+from manyhands.learn.sampler import LocalSampler, numpy_mean_action
+from manyhands.learn.trpo import TRPO, TRPOArgs
+
+PENDULUM = EnvSpec("Pendulum-v1", max_episode_steps=20)
+
+
+def _random_batch(policy: GaussianMLPPolicy, n: int, seed: int) -> PolicyBatch:
+    """A batch of random states, actions near the policy and normalized random advantages."""
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(n, policy.obs_dim, generator=g)
+    actions = torch.randn(n, policy.act_dim, generator=g)
+    adv = torch.randn(n, generator=g)
+    return PolicyBatch(obs, actions, (adv - adv.mean()) / adv.std())
+
+
+def _pendulum_demos(path: Path, episodes: int = 3, length: int = 20, seed: int = 0) -> Path:
+    """Synthetic Pendulum demos (a fixed linear controller on random states) saved as NPZ."""
+    rng = np.random.default_rng(seed)
+    eps = []
+    for _ in range(episodes):
+        obs = rng.uniform(-1, 1, (length, 3)).astype(np.float32)
+        eps.append((obs, np.clip(obs @ np.array([[-1.0], [0.5], [-0.2]]), -2, 2).astype(np.float32)))
+    save_npz(path, Demos(eps))
+    return path
+
+
+# ---- maths ------------------------------------------------------------------
+def test_bc_fits_a_known_linear_policy() -> None:
+    rng = np.random.default_rng(0)
+    weights = rng.uniform(-0.3, 0.3, (2, 6))
+    obs = rng.standard_normal((2000, 6)).astype(np.float32)
+    actions = (obs @ weights.T).astype(np.float32)
+    torch.manual_seed(0)
+    policy = GaussianMLPPolicy(6, 2)
+    policy.normalizer.fit(obs)
+    losses = behaviour_clone(policy, obs, actions, BCArgs(epochs=20, batch_size=32, lr=1e-3), seed=0)
+    assert losses[-1] < losses[0]
+    with torch.no_grad():
+        pred = policy.mean(torch.as_tensor(obs)).numpy()
+    assert np.mean((pred - actions) ** 2) < 0.02 * np.var(actions)
+
+
+def test_conjugate_gradient_solves_an_spd_system() -> None:
+    rng = np.random.default_rng(1)
+    m = rng.standard_normal((6, 6))
+    a = torch.as_tensor(m @ m.T + 0.5 * np.eye(6))
+    b = torch.as_tensor(rng.standard_normal(6))
+    exact = torch.linalg.solve(a, b)
+    x = conjugate_gradient(lambda v: a @ v, b, iters=10)
+    assert torch.allclose(x, exact, atol=1e-8)
+    # Fewer iterations: CG's error in the A-norm shrinks monotonically from x0 = 0.
+    errors = []
+    for iters in (1, 2, 4):
+        e = exact - conjugate_gradient(lambda v: a @ v, b, iters=iters)
+        errors.append(float(e @ a @ e))
+    assert float(exact @ a @ exact) > errors[0] > errors[1] > errors[2] > 0
+
+
+def test_fisher_vector_product_matches_the_explicit_fisher() -> None:
+    torch.manual_seed(0)
+    policy = GaussianMLPPolicy(3, 2, hidden=(4,))
+    with torch.no_grad():
+        policy.log_std.copy_(torch.tensor([-0.3, 0.2]))
+        policy.mean_net[-1].weight.normal_()  # a non-trivial mean (the default head starts tiny)
+    obs = torch.randn(7, 3)
+    npg = NPG(policy, ValueMLP(3), NPGArgs(cg_damping=0.0), horizon=10)
+    params = [p for p in policy.parameters() if p.requires_grad]
+    n_total = sum(p.numel() for p in params)
+    n_log_std = policy.log_std.numel()
+    # Explicit Fisher of a diagonal Gaussian: J_mu^T Sigma^-1 J_mu averaged over states; 2 I for the log std.
+    mean_params = [p for p in params if p is not policy.log_std]
+    inv_var = torch.exp(-2 * policy.log_std.detach())
+    blocks = torch.zeros(n_total - n_log_std, n_total - n_log_std)
+    for s in obs:
+        jac = torch.autograd.functional.jacobian(
+            lambda *ps, s=s: _mean_with(policy, mean_params, ps, s), tuple(mean_params))
+        j = torch.cat([ji.reshape(2, -1) for ji in jac], 1)
+        blocks += j.T @ torch.diag(inv_var) @ j / len(obs)
+    # Place the blocks where flat_params puts each parameter (log_std's cross terms are zero).
+    is_log_std = torch.cat([torch.full((p.numel(),), p is policy.log_std) for p in params])
+    fisher = torch.zeros(n_total, n_total)
+    mean_idx, std_idx = torch.nonzero(~is_log_std).ravel(), torch.nonzero(is_log_std).ravel()
+    fisher[mean_idx[:, None], mean_idx[None, :]] = blocks
+    fisher[std_idx[:, None], std_idx[None, :]] = 2 * torch.eye(n_log_std)
+    fvp = torch.stack([npg.fisher_vector_product(obs, e) for e in torch.eye(n_total)], 1)
+    assert torch.allclose(fvp, fisher, atol=1e-5)
+
+
+def _mean_with(policy: GaussianMLPPolicy, params: list, values: tuple, s: torch.Tensor) -> torch.Tensor:
+    """mu(s) with ``params`` replaced by ``values`` (for an explicit Jacobian)."""
+    return torch.func.functional_call(policy.mean_net, {n: v for (n, _), v in
+                                                        zip(policy.mean_net.named_parameters(), values)},
+                                      (policy.normalizer(s),))
+
+
+def test_gae_matches_a_hand_computation() -> None:
+    rewards, values = np.array([1.0, 2.0, 3.0]), np.array([0.5, 1.0, 1.5])
+    gamma, lam, last = 0.9, 0.8, 2.0
+    d0, d1, d2 = 1 + 0.9 * 1.0 - 0.5, 2 + 0.9 * 1.5 - 1.0, 3 + 0.9 * 2.0 - 1.5
+    expected = [d0 + 0.72 * d1 + 0.72**2 * d2, d1 + 0.72 * d2, d2]
+    assert np.allclose(gae(rewards, values, gamma, lam, last), expected)
+    # lambda = 1 with a zero value function: plain discounted returns.
+    assert np.allclose(gae(rewards, np.zeros(3), 0.5, 1.0), [1 + 0.5 * 2 + 0.25 * 3, 2 + 0.5 * 3, 3])
+
+
+def test_dapg_demo_weight_follows_the_schedule() -> None:
+    adv = torch.tensor([-1.0, 0.5, 2.0])
+    assert demo_weight(0.1, 0.95, 0, adv) == pytest.approx(0.2)
+    assert demo_weight(0.1, 0.95, 10, adv) == pytest.approx(0.1 * 0.95**10 * 2.0)
+    torch.manual_seed(0)
+    policy = GaussianMLPPolicy(3, 1)
+    dapg = DAPG(policy, ValueMLP(3), DAPGArgs(lambda0=0.1, lambda1=0.9), horizon=20,
+                demo_obs=np.zeros((5, 3)), demo_actions=np.zeros((5, 1)))
+    paths = LocalSampler(PENDULUM, workers=1).sample(policy_arrays(policy), 2, seed=0, iteration=0)
+    batch = dapg.build_batch(paths, iteration=3)
+    assert batch.extra_weights is not None and batch.extra_weights.shape == (5,)
+    assert float(batch.extra_weights[0]) == pytest.approx(0.1 * 0.9**3 * float(batch.advantages.max()), rel=1e-6)
+
+
+def test_dapg_with_lambda0_zero_is_exactly_npg() -> None:
+    def updated(algo_cls, args, **extra) -> torch.Tensor:
+        torch.manual_seed(3)
+        policy = GaussianMLPPolicy(4, 2)
+        algo = algo_cls(policy, ValueMLP(4), args, horizon=10, **extra)
+        batch = _random_batch(policy, 64, seed=5)
+        if isinstance(algo, DAPG):  # what DAPG.build_batch adds, on the same on-policy batch
+            w = demo_weight(args.lambda0, args.lambda1, 0, batch.advantages)
+            batch = PolicyBatch(batch.obs, batch.actions, batch.advantages, algo.demo_obs, algo.demo_actions,
+                                torch.full((algo.demo_obs.shape[0],), w))
+        algo.update_policy(batch)
+        return flat_params(policy)
+
+    demos = {"demo_obs": np.random.default_rng(0).standard_normal((9, 4)),
+             "demo_actions": np.random.default_rng(1).standard_normal((9, 2))}
+    npg = updated(NPG, NPGArgs())
+    assert torch.equal(updated(DAPG, DAPGArgs(lambda0=0.0), **demos), npg)
+    assert not torch.allclose(updated(DAPG, DAPGArgs(lambda0=0.1), **demos), npg)
+
+
+def test_trpo_line_search_keeps_kl_within_max_kl() -> None:
+    torch.manual_seed(0)
+    policy = GaussianMLPPolicy(4, 2)
+    batch = _random_batch(policy, 256, seed=1)
+    trpo = TRPO(policy, ValueMLP(4), TRPOArgs(max_kl=1e-3), horizon=10)
+    before = flat_params(policy)
+    stats = trpo.update_policy(batch)
+    assert stats["accepted"] == 1.0 and stats["surrogate_gain"] > 0
+    assert 0 < stats["kl"] <= 1e-3
+    assert not torch.equal(before, flat_params(policy))
+
+
+def test_numpy_mean_matches_torch() -> None:
+    torch.manual_seed(0)
+    policy = GaussianMLPPolicy(5, 3)
+    policy.normalizer.fit(np.random.default_rng(0).standard_normal((50, 5)) * 3 + 1)
+    obs = np.random.default_rng(1).standard_normal((8, 5))
+    with torch.no_grad():
+        expected = policy.mean(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+    assert np.allclose(numpy_mean_action(policy_arrays(policy), obs), expected, atol=1e-5)
+
+
+# ---- sampling, envs, demos ------------------------------------------------------
+def test_sampler_is_identical_with_one_and_two_workers() -> None:
+    torch.manual_seed(0)
+    arrays = policy_arrays(GaussianMLPPolicy(3, 1))
+    one = LocalSampler(PENDULUM, workers=1).sample(arrays, 5, seed=7, iteration=2)
+    two_sampler = LocalSampler(PENDULUM, workers=2)
+    try:
+        two = two_sampler.sample(arrays, 5, seed=7, iteration=2)
+    finally:
+        two_sampler.close()
+    assert [t.seed for t in one] == [t.seed for t in two]
+    for a, b in zip(one, two):
+        assert np.array_equal(a.obs, b.obs) and np.array_equal(a.actions, b.actions)
+        assert np.array_equal(a.rewards, b.rewards)
+    # Another iteration draws other episodes.
+    other = LocalSampler(PENDULUM, workers=1).sample(arrays, 1, seed=7, iteration=3)
+    assert not np.array_equal(other[0].obs, one[0].obs)
+
+
+@pytest.mark.slow
+def test_ray_backend_gives_the_local_rollouts() -> None:
+    ray = pytest.importorskip("ray")
+    from manyhands.learn.sampler import RaySampler
+
+    torch.manual_seed(0)
+    arrays = policy_arrays(GaussianMLPPolicy(3, 1))
+    local = LocalSampler(PENDULUM, workers=1).sample(arrays, 3, seed=1, iteration=0)
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = RaySampler(PENDULUM, workers=1).sample(arrays, 3, seed=1, iteration=0)
+    finally:
+        ray.shutdown()
+    assert all(np.array_equal(a.obs, b.obs) for a, b in zip(local, remote))
+
+
+def test_adroit_reward_sign_is_restored() -> None:
+    fixed = EnvSpec("AdroitHandDoor-v1").make()
+    raw = EnvSpec("AdroitHandDoor-v1", fix_adroit_reward=False).make()
+    fixed.reset(seed=0)
+    raw.reset(seed=0)
+    action = np.zeros(fixed.action_space.shape, dtype=np.float32)
+    _, r_fixed, _, _, info = fixed.step(action)
+    _, r_raw, _, _, _ = raw.step(action)
+    env = fixed.unwrapped
+    dist = np.linalg.norm(env.data.site_xpos[env.grasp_site_id] - env.data.site_xpos[env.handle_site_id])
+    assert dist > 0.05
+    assert r_fixed == pytest.approx(r_raw - 0.2 * dist)
+    assert info["reward_sign_fix"] == pytest.approx(-0.2 * dist)
+    # The sign is DAPG's: moving the palm away lowers the reward.
+
+
+def test_demos_roundtrip_and_space_checks(tmp_path: Path) -> None:
+    import gymnasium
+
+    path = _pendulum_demos(tmp_path / "d.npz", episodes=4, length=7)
+    demos = load_demos(path)
+    assert len(demos) == 4 and demos.obs.shape == (28, 3) and demos.actions.shape == (28, 1)
+    assert len(load_demos(path, num=2)) == 2
+    env = gymnasium.make("Pendulum-v1")
+    check_spaces(demos, env.observation_space, env.action_space)
+    with pytest.raises(ValueError, match="size"):
+        check_spaces(Demos([(np.zeros((3, 4), np.float32), np.zeros((3, 1), np.float32))]),
+                     env.observation_space, env.action_space)
+    with pytest.raises(ValueError, match="action space"):
+        check_spaces(Demos([(np.zeros((3, 3), np.float32), np.full((3, 1), 5.0, np.float32))]),
+                     env.observation_space, env.action_space)
+    # HDF5 with one group per episode (Minari-like: one more observation than actions).
+    import h5py
+
+    with h5py.File(tmp_path / "d.h5", "w") as f:
+        for i in range(2):
+            f[f"episode_{i}/observations"] = np.ones((6, 3))
+            f[f"episode_{i}/actions"] = np.zeros((5, 1))
+    h5 = load_demos(tmp_path / "d.h5")
+    assert len(h5) == 2 and h5.obs.shape == (10, 3)
+
+
+# ---- the CLI end to end -----------------------------------------------------
+def _train_args(out: Path, demos: Path, iterations: int, *extra: str) -> list[str]:
+    return ["train", "--algo", "dapg", "--env", "Pendulum-v1", "--max-episode-steps", "20", "--demos", str(demos),
+            "--seed", "0", "--iterations", str(iterations), "--trajectories-per-iter", "4", "--workers", "1",
+            "--checkpoint-every", "1", "--quiet", "--out", str(out), *extra]
+
+
+def test_train_resume_eval_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    demos = _pendulum_demos(tmp_path / "demos.npz")
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    assert main(_train_args(straight, demos, 3)) == 0
+    assert main(_train_args(resumed, demos, 2)) == 0
+    rows = (resumed / "progress.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 2 and rows[0].startswith("iteration,env_steps,mean_return")
+    assert {"policy.pt", "value.pt", "value_optim.pt", "state.json"} <= {
+        p.name for p in (resumed / "checkpoint").iterdir()}
+    assert json.loads((resumed / "checkpoint" / "state.json").read_text())["next_iteration"] == 2
+    # A second plain train into the same folder is refused; --resume continues to 3 iterations.
+    assert main(_train_args(resumed, demos, 3)) == 2
+    assert main(["train", "--resume", "--iterations", "3", "--quiet", "--out", str(resumed)]) == 0
+    assert len((resumed / "progress.csv").read_text().strip().splitlines()) == 1 + 3
+    # The resumed run computed exactly what the uninterrupted one did.
+    a = torch.load(straight / "checkpoint" / "policy.pt", weights_only=True)
+    b = torch.load(resumed / "checkpoint" / "policy.pt", weights_only=True)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    capsys.readouterr()
+
+    assert main(["eval", str(resumed), "--episodes", "3", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["episodes"] == 3 and 0.0 <= result["success_rate"] <= 1.0
+    assert np.isfinite(result["mean_return"]) and result["mean_return"] < 0  # Pendulum's rewards are <= 0
+
+    trpo = tmp_path / "trpo"
+    assert main(["train", "--algo", "trpo", "--env", "Pendulum-v1", "--max-episode-steps", "20",
+                 "--iterations", "2", "--trajectories-per-iter", "4", "--workers", "1", "--quiet",
+                 "--out", str(trpo)]) == 0
+    assert main(["report", str(straight), str(resumed), str(trpo), "--out", str(tmp_path / "report")]) == 0
+    png = (tmp_path / "report" / "curves.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    md = (tmp_path / "report" / "table.md").read_text()
+    assert md.startswith("| Task | - RL | - DAPG |") and "| Pendulum |" in md
+    table = json.loads((tmp_path / "report" / "table.json").read_text())
+    assert table["Pendulum"]["-"]["DAPG"]["n"] == 2 and table["Pendulum"]["-"]["RL"]["n"] == 1
+
+
+def test_train_rejects_dapg_without_demos(tmp_path: Path) -> None:
+    assert main(["train", "--algo", "dapg", "--env", "Pendulum-v1", "--out", str(tmp_path / "x"), "--quiet"]) == 2
+
+
+def test_minari_datasets_load_through_minari(monkeypatch: pytest.MonkeyPatch) -> None:
+    import types
+
+    import minari
+
+    episodes = [types.SimpleNamespace(observations=np.ones((4, 3)), actions=np.zeros((3, 1))) for _ in range(2)]
+    calls = []
+
+    def fake_load(dataset_id: str, download: bool = False) -> types.SimpleNamespace:
+        calls.append((dataset_id, download))
+        return types.SimpleNamespace(iterate_episodes=lambda: iter(episodes))
+
+    monkeypatch.setattr(minari, "load_dataset", fake_load)
+    demos = load_demos("manyhands/relocate-tomato-v0")
+    assert calls == [("manyhands/relocate-tomato-v0", False)]  # local only, never a download
+    assert len(demos) == 2 and demos.obs.shape == (6, 3)  # the final observation is dropped
+
+
+def test_ablate_runs_each_condition_and_reports_by_label(tmp_path: Path) -> None:
+    demos = _pendulum_demos(tmp_path / "demos.npz", episodes=4)
+    out = tmp_path / "ablate"
+    assert main(["ablate", "--factor", "num_demos", "--values", "2", "4", "--seeds", "0", "--env", "Pendulum-v1",
+                 "--object", "", "--hand", "", "--demos", str(demos), "--max-episode-steps", "10",
+                 "--iterations", "1", "--trajectories-per-iter", "2", "--workers", "1", "--quiet",
+                 "--out", str(out)]) == 0
+    configs = [json.loads((out / f"num_demos_{n}" / "seed0" / "config.json").read_text()) for n in (2, 4)]
+    assert [c["num_demos"] for c in configs] == [2, 4] and configs[0]["label"] == "num_demos=2"
+    assert (out / "report" / "curves.png").stat().st_size > 1000
+
+
+def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from manyhands.learn import sampler as sampler_module
+    from manyhands.learn.runner import load_config, train
+
+    demos = _pendulum_demos(tmp_path / "demos.npz")
+    args = ["--checkpoint-every", "2"]
+    assert main(_train_args(tmp_path / "straight", demos, 4, *args)) == 0
+
+    real_sample = sampler_module.LocalSampler.sample
+
+    def dying_sample(self, arrays, n, seed, iteration, *rest, **kw):
+        if iteration == 3:
+            raise KeyboardInterrupt  # the run is killed while sampling iteration 3
+        return real_sample(self, arrays, n, seed, iteration, *rest, **kw)
+
+    monkeypatch.setattr(sampler_module.LocalSampler, "sample", dying_sample)
+    killed = tmp_path / "killed"
+    with pytest.raises(KeyboardInterrupt):
+        main(_train_args(killed, demos, 4, *args))
+    # Iterations 0-2 were logged, the checkpoint holds 0-1: iteration 2 is lost and redone.
+    assert len((killed / "progress.csv").read_text().strip().splitlines()) == 1 + 3
+    assert json.loads((killed / "checkpoint" / "state.json").read_text())["next_iteration"] == 2
+    monkeypatch.setattr(sampler_module.LocalSampler, "sample", real_sample)
+    train(load_config(killed), resume=True, progress=False)
+    rows = (killed / "progress.csv").read_text().strip().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["0", "1", "2", "3"]
+    a = torch.load(tmp_path / "straight" / "checkpoint" / "policy.pt", weights_only=True)
+    b = torch.load(killed / "checkpoint" / "policy.pt", weights_only=True)
+    assert all(torch.equal(a[k], b[k]) for k in a)
