@@ -15,6 +15,10 @@ GROUPS = (
     "manyhands.cli.teleop",
     "manyhands.cli.perception",
     "manyhands.cli.demo",
+    "manyhands.cli.translate",
+    "manyhands.cli.serve",
+    "manyhands.cli.retarget",
+    "manyhands.cli.learn",
 )
 
 

@@ -1,0 +1,402 @@
+"""The browser console's web server (aiohttp): the two pages, their websockets, the token check.
+
+Routes (every one needs the run's token, from ``?token=`` or the cookie the
+first page load sets):
+
+* ``/camera``, ``/operator``: the pages; ``/static/...`` their scripts and three.js;
+* ``/ws/camera``: frames in (one camera at a time; a second one is told "busy");
+* ``/ws/operator``: scene, state and camera image out, commands in (one operator at a time);
+* ``/api/stats``: counters and latencies as JSON (for tests and the benchmark).
+
+The event loop never does pipeline work: a frame is checked and handed to the
+:class:`~manyhands.web.source.BrowserCameraSource` (decoding happens on the
+pipeline's thread), and the pipeline posts its state back with
+``call_soon_threadsafe``. Each page gets only the newest state, so a slow page
+skips states instead of queueing them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import json
+import logging
+import secrets
+import ssl
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from aiohttp import WSMsgType, web
+
+from manyhands.web.controller import ConsoleConfig, ConsoleController
+from manyhands.web.protocol import MAX_FRAME_BYTES, BadMessage, parse_frame, parse_text
+from manyhands.web.source import BrowserCameraSource
+
+log = logging.getLogger(__name__)
+COOKIE = "manyhands_token"
+STATIC = resources.files("manyhands.web") / "static"
+
+
+@dataclass
+class ServerOptions:
+    """How the console listens and what it bounds."""
+
+    host: str = "127.0.0.1"
+    port: int = 8765
+    token: str = field(default_factory=lambda: secrets.token_urlsafe(18))
+    ssl_context: ssl.SSLContext | None = None
+    max_fps: float = 60.0  # frames arriving faster than this are dropped
+    camera_fps: float = 30.0  # the rate the pipeline assumes
+
+
+class Hub:
+    """Event-loop state: the connected pages, the newest scene and state, the counters."""
+
+    def __init__(self) -> None:
+        self.camera: web.WebSocketResponse | None = None
+        self.operator: web.WebSocketResponse | None = None
+        self.scene: dict | None = None
+        self.state: tuple[dict, bytes | None] | None = None
+        self.state_event = asyncio.Event()
+        self.arrivals: deque[float] = deque(maxlen=120)
+        self.counts = {"frames": 0, "bad_messages": 0, "rate_dropped": 0, "busy_refused": 0, "token_refused": 0,
+                       "camera_connects": 0}
+        self.operator_fps = 0.0
+        self.camera_rtt_ms: float | None = None
+        self.error: str | None = None
+        self._tokens, self._last_refill = 0.0, time.monotonic()
+
+    def camera_fps(self) -> float:
+        """Frames per second received over the last ~second and a half."""
+        now = time.monotonic()
+        recent = [t for t in self.arrivals if now - t < 1.5]
+        if len(recent) < 2:
+            return 0.0
+        return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-6)
+
+    def post(self, kind: str, payload: dict, jpeg: bytes | None) -> None:
+        """Take a message from the pipeline (runs on the event loop)."""
+        if kind == "scene":
+            self.scene = payload
+            self.state = None
+        elif kind == "error":
+            self.error = payload.get("message")
+            self.state = ({"type": "error", "message": self.error}, None)
+        else:
+            self.state = (payload, jpeg)
+            camera, seq = self.camera, payload.get("seq")
+            if seq is not None and camera is not None and not camera.closed:
+                # The camera page shows the round trip: its frame came back as a simulated state.
+                asyncio.ensure_future(_send_quietly(camera, {"type": "ack", "seq": seq,
+                                                             "latency_ms": payload.get("latency_ms")}))
+        self.state_event.set()
+
+    def accept_rate(self, max_fps: float) -> bool:
+        """Whether a frame arriving now is within the rate bound (a token bucket: bursts of up to a second)."""
+        now = time.monotonic()
+        self._tokens = min(max_fps, self._tokens + (now - self._last_refill) * max_fps)
+        self._last_refill = now
+        if self._tokens < 1.0:
+            return False
+        self._tokens -= 1.0
+        return True
+
+
+class WebConsole:
+    """The server and the pipeline of one ``manyhands serve`` run."""
+
+    def __init__(self, out_dir: Path, config: ConsoleConfig | None = None, options: ServerOptions | None = None,
+                 detector_factory=None, seed: int = 0, session_config=None):
+        self.options = options or ServerOptions()
+        self.out_dir = Path(out_dir)
+        self.source = BrowserCameraSource(fps=self.options.camera_fps)
+        self.hub: Hub | None = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.controller = ConsoleController(self.source, self.out_dir, config or ConsoleConfig(), self._post,
+                                            detector_factory or _default_detector, seed, session_config)
+        self._runner: web.AppRunner | None = None
+        self._stop: asyncio.Event | None = None
+        self._thread: threading.Thread | None = None
+        self.port = self.options.port
+
+    # ------------------------------------------------------------------ addresses
+    @property
+    def scheme(self) -> str:
+        """http or https."""
+        return "https" if self.options.ssl_context is not None else "http"
+
+    def url(self, page: str, host: str | None = None, token: bool = True) -> str:
+        """The address of a page (with the token)."""
+        host = host or ("127.0.0.1" if self.options.host in ("0.0.0.0", "::") else self.options.host)
+        query = f"?token={self.options.token}" if token else ""
+        return f"{self.scheme}://{host}:{self.port}/{page}{query}"
+
+    # ------------------------------------------------------------------ running
+    def _post(self, kind: str, payload: dict, jpeg: bytes | None) -> None:
+        # Called from the pipeline thread; a loop already closed (shutdown) just drops the message.
+        loop, hub = self.loop, self.hub
+        if loop is None or hub is None or loop.is_closed():
+            return
+        try:
+            loop.call_soon_threadsafe(hub.post, kind, payload, jpeg)
+        except RuntimeError:
+            pass
+
+    def make_app(self) -> web.Application:
+        """The aiohttp application (routes and the token check)."""
+        app = web.Application(middlewares=[self._token_middleware], client_max_size=64 * 1024)
+        app.router.add_get("/", self._index)
+        app.router.add_get("/camera", self._page("camera.html"))
+        app.router.add_get("/operator", self._page("operator.html"))
+        app.router.add_get("/static/{path:.+}", self._static)
+        app.router.add_get("/ws/camera", self._ws_camera)
+        app.router.add_get("/ws/operator", self._ws_operator)
+        app.router.add_get("/api/stats", self._stats)
+        return app
+
+    async def serve(self, ready: threading.Event | None = None) -> None:
+        """Listen until :meth:`request_stop` (or cancellation), then shut the pipeline down cleanly."""
+        self.loop = asyncio.get_running_loop()
+        self.hub = Hub()
+        self._stop = asyncio.Event()
+        self._runner = web.AppRunner(self.make_app(), handle_signals=False, access_log=None)
+        await self._runner.setup()
+        site = web.TCPSite(self._runner, self.options.host, self.options.port, ssl_context=self.options.ssl_context)
+        await site.start()
+        if self.options.port == 0:  # an ephemeral port (tests): read back which one
+            self.port = site._server.sockets[0].getsockname()[1]  # type: ignore[union-attr]
+        self.controller.start()
+        if ready is not None:
+            ready.set()
+        try:
+            await self._stop.wait()
+        finally:
+            await self._shutdown()
+
+    async def _shutdown(self) -> None:
+        # The pipeline first (it saves the episode in progress), then the sockets.
+        await asyncio.get_running_loop().run_in_executor(None, self.controller.stop)
+        for ws in (self.hub.camera, self.hub.operator):
+            if ws is not None and not ws.closed:
+                await ws.close(code=1001, message=b"server stopped")
+        await self._runner.cleanup()
+
+    def request_stop(self) -> None:
+        """Ask :meth:`serve` to stop (thread-safe)."""
+        if self.loop is not None and self._stop is not None and not self.loop.is_closed():
+            self.loop.call_soon_threadsafe(self._stop.set)
+
+    def start_in_thread(self, timeout: float = 30.0) -> WebConsole:
+        """Serve from a background thread (tests, the benchmark); returns once listening."""
+        ready = threading.Event()
+        self._thread = threading.Thread(target=lambda: asyncio.run(self.serve(ready)), name="manyhands-web",
+                                        daemon=True)
+        self._thread.start()
+        if not ready.wait(timeout):
+            raise RuntimeError("the web console did not start")
+        return self
+
+    def stop_thread(self, timeout: float = 60.0) -> None:
+        """Stop a console started with :meth:`start_in_thread` and wait for it."""
+        self.request_stop()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    # ------------------------------------------------------------------ http
+    def _token_ok(self, request: web.Request) -> bool:
+        given = request.query.get("token") or request.cookies.get(COOKIE) or ""
+        return hmac.compare_digest(given.encode(), self.options.token.encode())
+
+    @web.middleware
+    async def _token_middleware(self, request: web.Request, handler):
+        if not self._token_ok(request):
+            self.hub.counts["token_refused"] += 1
+            log.warning("refused %s %s: missing or wrong token", request.remote, request.path)
+            return web.Response(status=403, text="manyhands: missing or wrong token; open the address "
+                                                 "`manyhands serve` printed (it carries the token).\n")
+        response = await handler(request)
+        if request.query.get("token") and isinstance(response, web.Response):
+            # Later requests (scripts, websockets) carry the token as a cookie, not in every URL.
+            response.set_cookie(COOKIE, self.options.token, httponly=True, samesite="Strict",
+                                secure=self.options.ssl_context is not None)
+        return response
+
+    async def _index(self, request: web.Request) -> web.Response:
+        raise web.HTTPFound(f"/operator?token={self.options.token}")
+
+    def _page(self, name: str):
+        async def handler(request: web.Request) -> web.Response:
+            """The page, never cached (it is small, and a stale one would speak an old protocol)."""
+            html = (STATIC / name).read_text(encoding="utf-8")
+            return web.Response(text=html, content_type="text/html", headers={"Cache-Control": "no-store"})
+        return handler
+
+    async def _static(self, request: web.Request) -> web.Response:
+        parts = Path(request.match_info["path"]).parts
+        if any(p in ("..", "") or p.startswith(".") for p in parts):
+            raise web.HTTPNotFound()
+        item = STATIC.joinpath(*parts)
+        if not item.is_file():
+            raise web.HTTPNotFound()
+        kind = {".js": "text/javascript", ".css": "text/css", ".html": "text/html"}.get(Path(parts[-1]).suffix,
+                                                                                       "application/octet-stream")
+        # The page scripts change with the package; only the pinned three.js may be cached.
+        cache = "max-age=86400" if parts[0] == "vendor" else "no-cache"
+        return web.Response(body=item.read_bytes(), content_type=kind, headers={"Cache-Control": cache})
+
+    async def _stats(self, request: web.Request) -> web.Response:
+        return web.json_response(self.stats())
+
+    def stats(self) -> dict[str, Any]:
+        """Counters, rates and latencies so far."""
+        hub, controller = self.hub, self.controller
+        session = controller.session
+        return {
+            **hub.counts,
+            "camera_connected": hub.camera is not None,
+            "operator_connected": hub.operator is not None,
+            "camera_fps": hub.camera_fps(),
+            "operator_fps": hub.operator_fps,
+            "camera_rtt_ms": hub.camera_rtt_ms,
+            "source": controller.source.stats.__dict__,
+            "published": controller.sink.published,
+            "capture_to_sim_ms": controller.sink.latency.summary(),
+            "stages_ms": session.timer.summary() if session is not None else {},
+            "mode": session._status.mode if session is not None else "starting",
+            "calibrated": controller.calibration is not None,
+            "config": controller.config.to_dict(),
+            "episodes": controller.results,
+            "error": controller.error,
+        }
+
+    # ------------------------------------------------------------------ websockets
+    async def _ws_camera(self, request: web.Request) -> web.WebSocketResponse:
+        hub = self.hub
+        # Oversized frames are dropped by our own check below; aiohttp's limit is only a backstop.
+        ws = web.WebSocketResponse(max_msg_size=4 * MAX_FRAME_BYTES, heartbeat=10.0)
+        await ws.prepare(request)
+        if hub.camera is not None:
+            hub.counts["busy_refused"] += 1
+            await ws.send_json({"type": "busy", "message": "busy: another camera is already streaming to this "
+                                                           "console; close it first"})
+            await ws.close(code=4409, message=b"busy")
+            return ws
+        hub.camera = ws
+        hub.counts["camera_connects"] += 1
+        self.source.set_connected(True)
+        log.info("camera connected from %s", request.remote)
+        await ws.send_json({"type": "welcome", "server": time.time() * 1000.0})
+        try:
+            async for msg in ws:
+                try:
+                    if msg.type == WSMsgType.BINARY:
+                        frame = parse_frame(msg.data, received_ms=time.time() * 1000.0)
+                        if not hub.accept_rate(self.options.max_fps):
+                            hub.counts["rate_dropped"] += 1
+                            continue
+                        hub.counts["frames"] += 1
+                        hub.arrivals.append(time.monotonic())
+                        self.source.push(frame)
+                    elif msg.type == WSMsgType.TEXT:
+                        message = parse_text(msg.data)
+                        if message["type"] == "ping":
+                            await ws.send_json({"type": "pong", "t": message.get("t"),
+                                                "server": time.time() * 1000.0})
+                        elif message["type"] == "rtt" and isinstance(message.get("ms"), (int, float)):
+                            hub.camera_rtt_ms = float(message["ms"])
+                except BadMessage as exc:
+                    hub.counts["bad_messages"] += 1
+                    log.warning("dropped a camera message: %s", exc)
+        finally:
+            hub.camera = None
+            self.source.set_connected(False)
+            log.info("camera disconnected")
+        return ws
+
+    async def _ws_operator(self, request: web.Request) -> web.WebSocketResponse:
+        hub = self.hub
+        ws = web.WebSocketResponse(max_msg_size=64 * 1024, heartbeat=10.0)
+        await ws.prepare(request)
+        if hub.operator is not None:
+            hub.counts["busy_refused"] += 1
+            await ws.send_json({"type": "busy", "message": "busy: another operator page is open on this console"})
+            await ws.close(code=4409, message=b"busy")
+            return ws
+        hub.operator = ws
+        sender = asyncio.create_task(self._send_states(ws))
+        try:
+            async for msg in ws:
+                if msg.type != WSMsgType.TEXT:
+                    continue
+                try:
+                    self._operator_message(parse_text(msg.data))
+                except (BadMessage, ValueError) as exc:
+                    hub.counts["bad_messages"] += 1
+                    log.warning("dropped an operator message: %s", exc)
+        finally:
+            sender.cancel()
+            hub.operator = None
+        return ws
+
+    def _operator_message(self, message: dict[str, Any]) -> None:
+        kind = message["type"]
+        if kind == "command":
+            self.controller.command(str(message.get("command")))
+        elif kind == "configure":
+            self.controller.configure(ConsoleConfig(task=str(message.get("task")), object=message.get("object"),
+                                                    hand=str(message.get("hand", "any"))))
+        elif kind == "stats" and isinstance(message.get("fps"), (int, float)):
+            self.hub.operator_fps = float(message["fps"])
+        else:
+            raise BadMessage(f"unknown operator message type {kind!r}")
+
+    async def _send_states(self, ws: web.WebSocketResponse) -> None:
+        try:
+            await self._send_states_until_closed(ws)
+        except (ConnectionError, RuntimeError):  # the page went away mid-send
+            pass
+
+    async def _send_states_until_closed(self, ws: web.WebSocketResponse) -> None:
+        hub = self.hub
+        sent_scene = None
+        last_camera: tuple | None = None
+        while not ws.closed:
+            try:
+                await asyncio.wait_for(hub.state_event.wait(), timeout=0.5)
+            except TimeoutError:
+                pass
+            hub.state_event.clear()
+            if hub.scene is not None and hub.scene is not sent_scene:
+                sent_scene = hub.scene
+                await ws.send_str(json.dumps(hub.scene))
+            camera = (hub.camera is not None, round(hub.camera_fps(), 1), hub.camera_rtt_ms)
+            if camera != last_camera:  # also while the pipeline waits for a camera and posts nothing
+                last_camera = camera
+                await ws.send_json({"type": "camera", "connected": camera[0], "fps": camera[1], "rtt_ms": camera[2]})
+            state, hub.state = hub.state, None
+            if state is None:
+                continue
+            payload, jpeg = state
+            payload = {**payload, "camera_connected": camera[0], "camera_fps": camera[1], "has_image": jpeg is not None}
+            await ws.send_str(json.dumps(payload))
+            if jpeg is not None:
+                await ws.send_bytes(jpeg)
+
+
+async def _send_quietly(ws: web.WebSocketResponse, message: dict) -> None:
+    # A page that closed between the check and the send is no error.
+    try:
+        await ws.send_json(message)
+    except (ConnectionError, RuntimeError):
+        pass
+
+
+def _default_detector(hand: str):
+    from manyhands.web.controller import make_detector
+
+    return make_detector(None, hand)

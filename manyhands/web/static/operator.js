@@ -1,0 +1,265 @@
+// The operator page: the live scene (three.js, from the body poses the server sends each frame),
+// the camera image with its landmarks, the session's state, and the buttons and keys that drive it.
+import * as THREE from "three";
+import { OrbitControls } from "/static/vendor/three/OrbitControls.js";
+
+const $ = (id) => document.getElementById(id);
+const KEYS = { s: "start", w: "save", d: "discard", r: "reset", c: "recalibrate" };
+const stats = { states: 0, images: 0, geoms: 0, fps: 0, webgl: false, lastState: null, scenes: 0, renders: 0 };
+window.operatorStats = stats; // read by the tests
+
+// ------------------------------------------------------------------ the 3D scene
+const holder = $("scene");
+let renderer = null;
+function softwareGL() {
+  // With no GPU the browser renders WebGL on the CPU (SwiftShader): the CPU the pipeline needs too.
+  const gl = document.createElement("canvas").getContext("webgl2");
+  const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+  return !gl || /swiftshader|llvmpipe|software/i.test(info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : "");
+}
+try {
+  const cheap = softwareGL();
+  renderer = new THREE.WebGLRenderer({ antialias: !cheap, preserveDrawingBuffer: true });
+  renderer.setPixelRatio(cheap ? 1 : Math.min(window.devicePixelRatio, 2));
+  stats.softwareGL = cheap;
+  holder.prepend(renderer.domElement);
+  stats.webgl = true;
+} catch (err) {
+  $("scenenote").textContent = "The 3D view needs WebGL, which this browser does not offer.";
+}
+const scene = new THREE.Scene();
+scene.background = new THREE.Color(0x16181c);
+const camera = new THREE.PerspectiveCamera(45, 1, 0.01, 50);
+camera.up.set(0, 0, 1); // MuJoCo is z-up
+scene.add(new THREE.HemisphereLight(0xffffff, 0x303030, 1.6));
+const sun = new THREE.DirectionalLight(0xffffff, 1.8);
+sun.position.set(0.6, -0.8, 2.0);
+scene.add(sun);
+const controls = renderer ? new OrbitControls(camera, renderer.domElement) : null;
+let bodies = [];
+let needsRender = true;
+if (controls) controls.addEventListener("change", () => { needsRender = true; });
+
+function resize() {
+  if (!renderer) return;
+  const w = holder.clientWidth, h = holder.clientHeight;
+  renderer.setSize(w, h, false);
+  camera.aspect = w / Math.max(h, 1);
+  camera.updateProjectionMatrix();
+  needsRender = true;
+}
+window.addEventListener("resize", resize);
+
+function geometry(g, meshes) {
+  const s = g.size;
+  let geo;
+  // three's capsules and cylinders run along y; MuJoCo's along z: turn them.
+  const alongZ = (x) => x.rotateX(Math.PI / 2);
+  switch (g.type) {
+    case "plane": geo = new THREE.PlaneGeometry(2 * (s[0] || 2), 2 * (s[1] || 2)); break;
+    case "sphere": geo = new THREE.SphereGeometry(s[0], 24, 16); break;
+    case "ellipsoid": geo = new THREE.SphereGeometry(1, 24, 16).scale(s[0], s[1], s[2]); break;
+    case "capsule": geo = alongZ(new THREE.CapsuleGeometry(s[0], 2 * s[1], 6, 16)); break;
+    case "cylinder": geo = alongZ(new THREE.CylinderGeometry(s[0], s[0], 2 * s[1], 32)); break;
+    case "box": geo = new THREE.BoxGeometry(2 * s[0], 2 * s[1], 2 * s[2]); break;
+    case "mesh": {
+      const m = meshes[String(g.mesh)];
+      geo = new THREE.BufferGeometry();
+      geo.setAttribute("position", new THREE.Float32BufferAttribute(m.vertices, 3));
+      geo.setIndex(m.faces);
+      geo.computeVertexNormals();
+      break;
+    }
+    default: return null;
+  }
+  return geo;
+}
+
+let bones = [];
+function buildScene(msg) {
+  for (const b of bodies) scene.remove(b);
+  bodies = [];
+  for (let i = 0; i < msg.nbody; i++) {
+    const group = new THREE.Group();
+    scene.add(group);
+    bodies.push(group);
+  }
+  for (const g of msg.geoms) {
+    const geo = geometry(g, msg.meshes);
+    if (!geo) continue;
+    const [r, gr, b, a] = g.rgba;
+    const material = new THREE.MeshStandardMaterial({
+      color: new THREE.Color(r, gr, b), transparent: a < 1, opacity: a, roughness: 0.65, metalness: 0.05,
+      side: g.type === "plane" ? THREE.DoubleSide : THREE.FrontSide,
+    });
+    const mesh = new THREE.Mesh(geo, material);
+    mesh.position.set(...g.pos);
+    mesh.quaternion.set(g.quat[1], g.quat[2], g.quat[3], g.quat[0]);
+    bodies[g.body].add(mesh);
+  }
+  bones = msg.bones || [];
+  stats.geoms = msg.geoms.length;
+  stats.scenes += 1;
+  const c = msg.camera;
+  camera.position.set(...c.pos);
+  camera.fov = c.fovy;
+  if (controls) { controls.target.set(...c.target); controls.update(); } else camera.lookAt(...c.target);
+  $("scenenote").textContent = "";
+  resize();
+}
+
+function applyPoses(poses) {
+  for (let i = 0; i < bodies.length && 7 * i + 6 < poses.length; i++) {
+    const p = 7 * i;
+    bodies[i].position.set(poses[p], poses[p + 1], poses[p + 2]);
+    bodies[i].quaternion.set(poses[p + 4], poses[p + 5], poses[p + 6], poses[p + 3]);
+  }
+  needsRender = true;
+}
+
+function animate() {
+  if (renderer && needsRender && bodies.length) {
+    renderer.render(scene, camera);
+    stats.renders += 1;
+    needsRender = false;
+  }
+  requestAnimationFrame(animate);
+}
+
+// ------------------------------------------------------------------ the camera image
+const cam = $("camera");
+const cctx = cam.getContext("2d");
+let pendingImageFor = null; // the state whose JPEG comes next
+
+async function drawImage(buffer, state) {
+  const bitmap = await createImageBitmap(new Blob([buffer], { type: "image/jpeg" }));
+  if (cam.width !== bitmap.width || cam.height !== bitmap.height) { cam.width = bitmap.width; cam.height = bitmap.height; }
+  cctx.drawImage(bitmap, 0, 0);
+  bitmap.close();
+  const marks = state.landmarks;
+  if (!marks) return;
+  cctx.lineWidth = 2;
+  cctx.strokeStyle = "#f5f5f5";
+  cctx.beginPath();
+  bones.forEach((parent, child) => {
+    if (parent < 0) return;
+    cctx.moveTo(marks[parent][0], marks[parent][1]);
+    cctx.lineTo(marks[child][0], marks[child][1]);
+  });
+  cctx.stroke();
+  marks.forEach(([u, v], i) => {
+    cctx.fillStyle = i % 4 === 0 ? "#e63c32" : "#3cc850";
+    cctx.beginPath();
+    cctx.arc(u, v, i % 4 === 0 ? 5 : 4, 0, 2 * Math.PI);
+    cctx.fill();
+  });
+}
+
+// ------------------------------------------------------------------ the state panel
+function bar(id, value) { $(id).firstElementChild.style.width = `${Math.round(100 * Math.min(Math.max(value, 0), 1))}%`; }
+
+function showState(st) {
+  const s = st.status;
+  const mode = $("mode");
+  mode.textContent = s.mode.toUpperCase();
+  mode.style.color = { recording: "var(--red)", ready: "var(--green)", saved: "var(--green)", calibrating: "var(--yellow)" }[s.mode] || "";
+  // A session started with the operator's calibration shows it as done.
+  const calibration = st.calibrated && s.mode !== "calibrating" ? 1 : s.calibration_progress;
+  bar("calbar", calibration);
+  $("cal").textContent = calibration.toFixed(2);
+  bar("confbar", s.confidence);
+  $("conf").textContent = s.confidence.toFixed(2);
+  bar("timebar", st.horizon_s ? s.elapsed / st.horizon_s : 0);
+  $("time").textContent = `${s.elapsed.toFixed(1)} s`;
+  $("stage").textContent = s.stage || "-";
+  $("demos").textContent = st.demos;
+  $("episodes").textContent = st.episodes_saved;
+  const last = st.last_episode;
+  $("last").textContent = last ? `(last: ${last.success ? "success" : "no success"}, ${last.steps} steps${last.path ? "" : ", discarded"})` : "";
+  const c = st.config;
+  $("task").textContent = `${s.task}  ${c.task === "relocate" ? c.object : ""}  (${c.hand} hand)`;
+  let hint = "";
+  if (!st.camera_connected) hint = s.mode === "recording"
+    ? "Camera disconnected: the hand holds still and the episode is paused. Reconnect the camera to go on, or Save / Discard it."
+    : "No camera: open the camera page on a phone or this computer.";
+  else if (s.mode === "calibrating") hint = `Hold your hand flat and still, facing the camera. ${s.calibration_hint || ""}`;
+  else if (s.mode === "recording" && !s.tracking) hint = "Hand lost: the robot holds still.";
+  else if (s.mode === "ready" || s.mode === "saved") hint = "Press Start (s) to record an episode.";
+  $("hint").textContent = hint;
+  const recording = s.mode === "recording";
+  const idle = s.mode === "ready" || s.mode === "saved";
+  $("start").disabled = !idle;
+  $("save").disabled = $("discard").disabled = $("reset").disabled = !recording;
+  $("recalibrate").disabled = !idle;
+  for (const id of ["seltask", "selobject", "selhand", "apply"]) $(id).disabled = recording;
+}
+
+function showCamera(connected, fps) {
+  const el = $("cam");
+  el.textContent = connected ? `camera: ${fps.toFixed(0)} fps` : "camera: none";
+  el.className = "pill " + (connected ? "ok" : "bad");
+}
+
+// ------------------------------------------------------------------ the socket
+let ws = null;
+const stateTimes = [];
+function send(obj) { if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify(obj)); }
+
+function connect() {
+  const scheme = location.protocol === "https:" ? "wss" : "ws";
+  ws = new WebSocket(`${scheme}://${location.host}/ws/operator${location.search}`);
+  ws.binaryType = "arraybuffer";
+  let busy = false;
+  ws.onopen = () => { $("link").textContent = "connected"; $("link").className = "pill ok"; };
+  ws.onclose = () => {
+    if (!busy) { $("link").textContent = "disconnected"; $("link").className = "pill bad"; }
+    setTimeout(connect, busy ? 5000 : 1000);
+  };
+  ws.onmessage = (event) => {
+    if (typeof event.data !== "string") {
+      if (pendingImageFor) { stats.images += 1; drawImage(event.data, pendingImageFor); pendingImageFor = null; }
+      return;
+    }
+    const msg = JSON.parse(event.data);
+    if (msg.type === "scene") buildScene(msg);
+    else if (msg.type === "camera") showCamera(msg.connected, msg.fps);
+    else if (msg.type === "state") {
+      stats.states += 1;
+      stats.lastState = msg;
+      stateTimes.push(performance.now());
+      applyPoses(msg.poses);
+      showState(msg);
+      showCamera(msg.camera_connected, msg.camera_fps);
+      pendingImageFor = msg.has_image ? msg : null;
+    } else if (msg.type === "busy") {
+      busy = true; $("link").textContent = "busy"; $("link").className = "pill bad"; $("hint").textContent = msg.message;
+    } else if (msg.type === "error") $("hint").textContent = `The pipeline stopped: ${msg.message}`;
+  };
+}
+
+setInterval(() => {
+  const now = performance.now();
+  while (stateTimes.length && now - stateTimes[0] > 1000) stateTimes.shift();
+  stats.fps = stateTimes.length;
+  $("rates").textContent = `view ${stats.fps} updates/s`;
+  send({ type: "stats", fps: stats.fps });
+}, 1000);
+
+// ------------------------------------------------------------------ buttons and keys
+document.querySelectorAll("button[data-command]").forEach((b) => {
+  b.onclick = () => send({ type: "command", command: b.dataset.command });
+});
+document.addEventListener("keydown", (e) => {
+  if (e.target instanceof HTMLSelectElement || e.ctrlKey || e.metaKey || e.altKey) return;
+  const command = KEYS[e.key.toLowerCase()];
+  if (command && !$(command).disabled) send({ type: "command", command });
+});
+$("seltask").onchange = () => { $("selobject").disabled = $("seltask").value !== "relocate"; };
+$("apply").onclick = () => send({
+  type: "configure", task: $("seltask").value, hand: $("selhand").value,
+  object: $("seltask").value === "relocate" ? $("selobject").value : null,
+});
+
+resize();
+animate();
+connect();
