@@ -294,3 +294,20 @@ def test_no_object_or_pickled_data_in_files(tmp_path: Path) -> None:
     # numbers, booleans and strings only (an h5py string is an 'O' of str, checked by reading it as text)
     assert set(kinds) <= {"f", "b", "i", "u", "S", "O"}
     assert read_episode(path).metadata.hand_mjcf == SIMPLE_MJCF
+
+
+def test_a_reused_buffer_is_copied_per_step(tmp_path):
+    """Callers reuse one state array between steps (mj_getState into a buffer): every row must differ."""
+    from manyhands.data.recording import EpisodeMetadata, EpisodeWriter, STEP_FIELDS, read_episode
+
+    buf = np.zeros(5)
+    writer = EpisodeWriter(tmp_path / "e.h5", EpisodeMetadata(task="t"))
+    for i in range(70):  # more than one chunk
+        buf[:] = i
+        row = {name: np.zeros(shape) if shape else 0.0 for name, (shape, kind, _) in STEP_FIELDS.items()
+               if kind == "f"}
+        row.update({name: False for name, (_, kind, _) in STEP_FIELDS.items() if kind == "b"})
+        row.update(state=buf, joint_targets=np.zeros(2))
+        writer.append(row)
+    episode = read_episode(writer.close(True))
+    assert np.array_equal(episode["state"][:, 0], np.arange(70))

@@ -71,26 +71,43 @@ def _make_env(task: str, object_name: str | None, shape, render: bool, hand: str
     return env, env_id, kwargs
 
 
+def _calibrated_session(args: argparse.Namespace, source, detector=None, sink=None, config=None, render=True):
+    """Calibrate, then a session in a scene holding the robot hand built from the calibrated shape.
+
+    The scene needs a hand before anyone is calibrated, so calibration runs in a
+    scene built for the average hand; the customized hand of the episodes is
+    then built from the shape the calibration measured (the paper's "on the fly").
+    """
+    from manyhands.hand.shape import HandShape
+    from manyhands.teleop.session import TeleopSession
+
+    env, env_id, kwargs = _make_env(args.task, args.object, HandShape(), render=render, hand=args.hand)
+    probe = TeleopSession(env, source, detector=detector, sink=sink, config=config, env_id=env_id, env_kwargs=kwargs)
+    calibration = probe.calibrate()
+    env.close()
+    env, env_id, kwargs = _make_env(args.task, args.object, calibration.shape, render=render, hand=args.hand)
+    session = TeleopSession(env, source, detector=detector, out_dir=args.out, sink=sink, config=config,
+                            calibration=calibration, env_id=env_id, env_kwargs=kwargs)
+    calibration.save(args.out / "calibration.json")
+    return session
+
+
 def _operator(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from manyhands.hand.shape import HandShape
     from manyhands.perception.synthetic import DetectorNoise
     from manyhands.teleop.operator import OperatorConfig, ScriptedOperator
-    from manyhands.teleop.session import TeleopSession
     from manyhands.teleop.study import summarize
     from manyhands.teleop.view import VideoSink
 
-    shape = HandShape.random(args.seed)
-    env, env_id, kwargs = _make_env(args.task, args.object, shape, render=args.video, hand=args.hand)
+    shape = HandShape.random(args.seed)  # the synthetic operator's own hand
     config = OperatorConfig(noise=DetectorNoise.none() if args.no_noise else DetectorNoise())
     operator = ScriptedOperator(args.task, shape, seed=args.seed, config=config)
     args.out.mkdir(parents=True, exist_ok=True)
     sink = VideoSink(args.out / "operator_view.mp4") if args.video else None
-    session = TeleopSession(env, operator, out_dir=args.out, sink=sink, env_id=env_id, env_kwargs=kwargs)
     start = time.perf_counter()
-    session.calibrate()
-    session.calibration.save(args.out / "calibration.json")
+    session = _calibrated_session(args, operator, sink=sink, render=args.video)
     for k in tqdm(range(args.episodes), desc=f"{args.task} demos", disable=None):
         session.run_episode(seed=args.seed + k)
         if k == 0 and sink is not None:
@@ -99,12 +116,13 @@ def _operator(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - start
     session.close()
     summary = summarize(args.out)
-    calibration_seconds = session.calibration.frames / operator.fps
     summary.update({
-        "task": args.task, "env_id": env_id, "env_kwargs": kwargs,
+        "task": args.task, "env_id": session.env_id, "env_kwargs": session.env_kwargs, "hand": args.hand,
         "wall_seconds": wall,
         "latency": session.timer.summary(),
-        "calibration_seconds": calibration_seconds,
+        "calibration_seconds": session.calibration.frames / operator.fps,
+        "calibrated_hand_length_mm": 1000 * session.calibration.shape.rest_skeleton().hand_length,
+        "operator_hand_length_mm": 1000 * shape.rest_skeleton().hand_length,
     })
     summary.pop("per_episode")
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -119,16 +137,14 @@ def _operator(args: argparse.Namespace) -> int:
 def _teleop(args: argparse.Namespace) -> int:
     from manyhands.hand.shape import HandShape
     from manyhands.perception.sources import open_source
-    from manyhands.teleop.session import SessionConfig, TeleopSession
+    from manyhands.teleop.session import SessionConfig
     from manyhands.teleop.view import OperatorWindow, VideoSink
 
     args.out.mkdir(parents=True, exist_ok=True)
-    scripted = args.source == "operator"
-    if scripted:
+    if args.source == "operator":
         from manyhands.teleop.operator import ScriptedOperator
 
-        operator_shape = HandShape.random(args.seed)
-        source = ScriptedOperator(args.task, operator_shape, seed=args.seed)
+        source = ScriptedOperator(args.task, HandShape.random(args.seed), seed=args.seed)
         detector = None
     else:
         from manyhands.perception.detector import HandDetector
@@ -136,18 +152,9 @@ def _teleop(args: argparse.Namespace) -> int:
 
         source = open_source(args.source)
         detector = None if source.kind == "landmarks" else HandDetector(resolve_hand_model(args.hand_model))
-    # The customized hand is built from the shape calibration measures; the scene
-    # needs a hand first, so calibrate in a scene built for the average hand.
-    env, env_id, kwargs = _make_env(args.task, args.object, HandShape(), render=True)
     sink = VideoSink(args.out / "view.mp4") if args.headless else OperatorWindow()
     config = SessionConfig(auto_start=args.headless, motion_scale=args.motion_scale)
-    session = TeleopSession(env, source, detector=detector, sink=sink, config=config, env_id=env_id, env_kwargs=kwargs)
-    calibration = session.calibrate()
-    calibration.save(args.out / "calibration.json")
-    env.close()
-    env, env_id, kwargs = _make_env(args.task, args.object, calibration.shape, render=True, hand=args.hand)
-    session = TeleopSession(env, source, detector=detector, out_dir=args.out, sink=sink, config=config,
-                            calibration=calibration, env_id=env_id, env_kwargs=kwargs)
+    session = _calibrated_session(args, source, detector, sink, config)
     results = []
     for k in range(args.episodes):
         if not args.headless and session.wait_for_start() == "quit":

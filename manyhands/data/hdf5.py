@@ -115,7 +115,8 @@ class RowAppender:
             shape, dtype = self.specs[name]
             if a.shape != shape:
                 raise ValueError(f"row {self.n_rows}: field {name!r} has shape {a.shape}, earlier rows {shape}")
-            self._buffer[name].append(a.astype(dtype, copy=False))
+            # Always a copy: callers reuse their buffers between rows (e.g. an mj_getState array).
+            self._buffer[name].append(np.array(a, dtype=dtype, copy=True))
         self.n_rows += 1
         if len(next(iter(self._buffer.values()))) >= self.chunk:
             self.flush()

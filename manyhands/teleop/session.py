@@ -267,7 +267,7 @@ class TeleopSession:
                             stage_times[key] = steps * env.control_dt
                     if writer is not None:
                         mujoco.mj_getState(env.model, env.data, state_buf, default_state_spec())
-                        writer.append(self._step_row(env, landmarks, hand, pos, rot, state_buf, info, reward))
+                        writer.append(self._step_row(env, landmarks, hand, pos, rot, state_buf.copy(), info, reward))
                     if info.get("unstable"):
                         break
                 t2 = time.perf_counter()

@@ -1,0 +1,73 @@
+"""``manyhands translate``: turn a folder of customized-hand episodes into Minari datasets for other hands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``translate`` command."""
+    p = subparsers.add_parser(
+        "translate",
+        help="retarget recorded demos to other hands, compute actions and torques, replay-check, write Minari datasets",
+    )
+    p.add_argument("demo_dir", type=Path, help="folder of episode files (manyhands operator / teleop --out)")
+    p.add_argument("--hands", default="allegro,svh,adroit", help="comma-separated hand names")
+    p.add_argument("--out", type=Path, required=True,
+                   help="output folder: report.json, and the datasets under OUT/minari (MINARI_DATASETS_PATH)")
+    p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    p.add_argument("--keep-failed", action="store_true", help="also keep demos whose replay check failed")
+    p.add_argument("--include-failed-sources", action="store_true",
+                   help="also translate episodes the operator did not solve")
+    p.add_argument("--finger-pose", choices=("target", "state"), default="target",
+                   help="customized-hand fingers at their PD targets (default) or simulated joints")
+    p.add_argument("--cutoff-hz", type=float, default=5.0, help="low-pass cutoff of the joint trajectories (0: off)")
+    p.add_argument("--no-feedforward", action="store_true",
+                   help="PD targets = next pose, without the inverse-dynamics force")
+    p.add_argument("--no-datasets", action="store_true", help="report only, write no datasets")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=_translate)
+
+
+def _translate(args: argparse.Namespace) -> int:
+    from manyhands.retarget.actions import ActionConfig
+    from manyhands.retarget.translate import TranslateConfig, translate_folder
+    from manyhands.robots.registry import list_hands
+
+    if not args.demo_dir.is_dir():
+        raise FileNotFoundError(f"{args.demo_dir} is not a folder")
+    hands = [h.strip() for h in args.hands.split(",") if h.strip()]
+    unknown = [h for h in hands if h not in list_hands()]
+    if not hands or unknown:
+        raise ValueError(f"unknown hand(s) {unknown or hands}; registered: {', '.join(list_hands())}")
+    config = TranslateConfig(
+        actions=ActionConfig(cutoff_hz=args.cutoff_hz, feedforward=not args.no_feedforward),
+        keep_failed=args.keep_failed, include_failed_sources=args.include_failed_sources,
+        finger_pose=args.finger_pose,
+    )
+    args.out.mkdir(parents=True, exist_ok=True)
+    minari_root = None if args.no_datasets else args.out / "minari"
+    report = translate_folder(args.demo_dir, hands, minari_root, config, workers=args.workers, progress=not args.json)
+    summary = report.summary(config.keep_failed)
+    summary["minari_datasets_path"] = None if minari_root is None else str(minari_root.resolve())
+    (args.out / "report.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"{'hand':10s} {'demos':>6s} {'success':>8s} {'kp mean':>8s} {'kp max':>8s} {'seconds':>8s}")
+        for hand, row in summary["hands"].items():
+            if not row["translated"]:
+                print(f"{hand:10s} {0:6d}        -        -        - {row['seconds']:8.1f}")
+                continue
+            print(f"{hand:10s} {row['demos']:6d} {row['replay_success_rate']:8.0%} "
+                  f"{row['mean_keypoint_error_mm']:6.1f}mm {row['max_keypoint_error_mm']:6.1f}mm {row['seconds']:8.1f}")
+        for failure in summary["failures"]:
+            print(f"failed: {failure['source_episode']} -> {failure['hand']}: {failure['error']}")
+        if summary["datasets"]:
+            print(f"datasets (MINARI_DATASETS_PATH={summary['minari_datasets_path']}):")
+            for name in summary["datasets"].values():
+                print(f"  {name}")
+        print(f"{summary['seconds']:.1f} s; report: {args.out / 'report.json'}")
+    return 0

@@ -1,0 +1,417 @@
+"""Demonstration translation: customized-hand episodes -> state-action demos of other hands.
+
+Per (episode, hand) -- the unit of work of the process pool:
+
+1. read the episode (a corrupt file fails alone, with its reason, the folder goes on);
+2. the customized hand's keypoint tracks (:mod:`manyhands.retarget.source`);
+3. keypoint retargeting to the hand (:func:`retarget_source`, the one place that
+   talks to the retargeting optimizer);
+4. low-pass filter, inverse dynamics and env actions (:mod:`manyhands.retarget.actions`);
+5. open-loop replay in the hand's task env from the recorded scene
+   (:mod:`manyhands.retarget.replay`): success, tracking error, and the
+   observations / rewards a dataset needs.
+
+:func:`translate_folder` runs those jobs over a folder and several hands and
+writes one Minari dataset per (task, object, hand) with
+:mod:`manyhands.data.minari_export`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing
+import os
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from manyhands.data.recording import list_episodes, read_episode
+from manyhands.retarget.actions import (
+    ActionConfig,
+    RobotModel,
+    TranslatedActions,
+    compute_actions,
+    tracking_error,
+)
+from manyhands.retarget.replay import ReplayResult, replay_actions
+from manyhands.retarget.source import SourceTrajectory, extract_source, rebuild_scene, task_kwargs
+
+DEFAULT_HANDS: tuple[str, ...] = ("allegro", "svh", "adroit")
+
+
+# How much further towards the back of the hand (root frame z, m) the SVH's root
+# sits than its retargeting default puts it.
+SVH_BACK_SHIFT = 0.02
+
+
+def default_retarget_configs() -> dict[str, Any]:
+    """Per-hand retargeting settings the replay check asks for; hands not listed use their defaults.
+
+    SVH: anchored as its retargeting default has it, its palm and its long,
+    straight thumb knock the can over before the fingers close (no Relocate
+    demo of the scripted operator replays successfully); with its root 2 cm
+    further towards the back of the hand the grasp forms (about a third to a
+    half replay successfully). Allegro and Adroit lose with such a shift.
+    """
+    from manyhands.retarget.config import RetargetConfig
+    from manyhands.robots.registry import build_hand
+
+    svh = RetargetConfig.for_hand(build_hand("svh"))
+    x, y, z = svh.palm_offset
+    return {"svh": dataclasses.replace(svh, palm_offset=(x, y, z + SVH_BACK_SHIFT))}
+
+
+@dataclass(frozen=True)
+class TranslateConfig:
+    """What a translation does besides the defaults of its stages."""
+
+    actions: ActionConfig = field(default_factory=ActionConfig)
+    # hand name -> RetargetConfig; a hand missing here gets the hand's own default
+    retarget: dict[str, Any] = field(default_factory=default_retarget_configs)
+    keep_failed: bool = False  # keep demos whose replay failed (they are always reported)
+    include_failed_sources: bool = False  # also translate episodes the operator did not solve
+    finger_pose: str = "target"  # customized-hand finger keypoints at the PD targets or the simulated joints
+
+
+@dataclass
+class TranslatedDemo:
+    """One source episode translated to one hand and replay-checked."""
+
+    source_episode: str
+    hand: str
+    task: str
+    env_kwargs: dict[str, Any]
+    seed: int | None
+    translated: TranslatedActions
+    replay: ReplayResult
+    keypoint_error_mm: np.ndarray  # (N, K) retargeting keypoint error per frame, mm
+    tracking: dict[str, float]  # replay vs the filtered reference, see actions.tracking_error
+    seconds: float  # wall time of this job
+    timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
+
+    @property
+    def success(self) -> bool:
+        """Whether the open-loop replay solved the task."""
+        return self.replay.success
+
+    @property
+    def actions(self) -> np.ndarray:
+        """The normalized actions (T, n_act) float32 that were replayed."""
+        return self.translated.actions
+
+    def metadata(self) -> dict[str, Any]:
+        """Per-demo metadata (JSON-ready scalars and strings), as stored beside the dataset episode."""
+        return {
+            "source_episode": self.source_episode,
+            "source_seed": -1 if self.seed is None else int(self.seed),
+            "hand": self.hand,
+            "mean_keypoint_error_mm": float(self.keypoint_error_mm.mean()),
+            "max_keypoint_error_mm": float(self.keypoint_error_mm.max()),
+            "replay_success": bool(self.success),
+            "action_saturation": float(self.translated.saturation),
+            **{f"tracking_{k}": float(v) for k, v in self.tracking.items()},
+        }
+
+
+@dataclass
+class TranslationFailure:
+    """A job that raised: which episode, which hand, why."""
+
+    source_episode: str
+    hand: str
+    error: str
+
+
+# ----------------------------------------------------------------- retargeting
+
+
+def retarget_source(source: SourceTrajectory, env, robot: RobotModel, config=None) -> tuple[np.ndarray, np.ndarray]:
+    """Retarget the source tracks to ``env``'s hand: joint trajectory (N, n_joints) in ``robot`` order, keypoint error (N, K) m.
+
+    The one adapter to :func:`manyhands.retarget.optimizer.retarget_trajectory`.
+    That optimizer works on the hand alone (its root body at the hand model's
+    own rest pose), the source lives in the task scene, whose root body sits
+    at the task's start wrist pose: the tracks are moved into the hand model's
+    frame first, so the root joint values it returns are the scene's too.
+    """
+    from manyhands.retarget.optimizer import retarget_trajectory
+
+    hand = env.hand
+    o_s, r_s = _root_rest_pose(env.model, hand.root_body)
+    o_h, r_h = _root_rest_pose(_hand_model(hand), hand.root_body)
+    turn = r_h @ r_s.T  # scene world -> hand-model world
+
+    def move(p: np.ndarray) -> np.ndarray:
+        return (p - o_s) @ turn.T + o_h
+
+    keypoints = {name: move(track) for name, track in source.keypoints.items()}
+    result = retarget_trajectory(
+        keypoints, hand, config, wrist_pos=move(source.wrist_pos),
+        wrist_rot=np.einsum("ij,tjk->tik", turn, source.wrist_rot), include_root=True,
+    )
+    index = {name: i for i, name in enumerate(result.joint_names)}
+    missing = [n for n in robot.joint_names if n not in index]
+    if missing:
+        raise ValueError(f"hand {hand.name!r}: the retargeting result lacks the joints {missing}")
+    return result.q[:, [index[n] for n in robot.joint_names]], np.asarray(result.keypoint_error)
+
+
+_HAND_MODELS: dict[int, mujoco.MjModel] = {}
+
+
+def _hand_model(hand) -> mujoco.MjModel:
+    """The hand compiled alone, once per hand object."""
+    key = id(hand)
+    if key not in _HAND_MODELS:
+        _HAND_MODELS[key] = hand.compile()
+    return _HAND_MODELS[key]
+
+
+def _root_rest_pose(model: mujoco.MjModel, body: str) -> tuple[np.ndarray, np.ndarray]:
+    """Rest position and rotation of a top-level body (its pos/quat in the model)."""
+    b = model.body(body).id
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, model.body_quat[b])
+    return model.body_pos[b].copy(), rot.reshape(3, 3)
+
+
+# ----------------------------------------------------------------- one job
+
+# Per-process caches: envs and robot models per (task, kwargs, hand), the last
+# few sources per episode path (a worker gets an episode's hands together).
+_ENVS: dict[tuple[str, str, str], tuple[Any, RobotModel]] = {}
+_SOURCES: dict[str, SourceTrajectory] = {}
+_SOURCE_ENVS: dict[str, Any] = {}
+_MAX_SOURCES = 4
+
+
+def target_env(task: str, env_kwargs: dict[str, Any], hand: str) -> tuple[Any, RobotModel]:
+    """The (cached) task env of ``hand`` (gymnasium-wrapped, with its time limit) and its RobotModel."""
+    import gymnasium as gym
+
+    import manyhands  # noqa: F401  (registers the env ids)
+
+    key = (task, json.dumps(env_kwargs, sort_keys=True), hand)
+    if key not in _ENVS:
+        env = gym.make(task, hand=hand, disable_env_checker=True, **env_kwargs)
+        _ENVS[key] = (env, RobotModel(env.unwrapped))
+    return _ENVS[key]
+
+
+def _source_of(path: str, episode, finger_pose: str) -> SourceTrajectory:
+    key_path = f"{path}|{finger_pose}"
+    if key_path not in _SOURCES:
+        if len(_SOURCES) >= _MAX_SOURCES:
+            _SOURCES.pop(next(iter(_SOURCES)))
+        # One customized-hand scene per recorded hand model (the operator's shape).
+        meta = episode.metadata
+        hand_key = hash(meta.hand_mjcf or json.dumps(list(map(float, meta.betas))))
+        key = f"{meta.task}|{json.dumps(task_kwargs(meta.env_kwargs), sort_keys=True)}|{hand_key}"
+        if key not in _SOURCE_ENVS:
+            _SOURCE_ENVS.clear()  # one operator at a time: hold one scene
+            _SOURCE_ENVS[key] = rebuild_scene(episode)
+        _SOURCES[key_path] = extract_source(episode, _SOURCE_ENVS[key], finger_pose)
+    return _SOURCES[key_path]
+
+
+def translate_episode(path: str | Path, hand: str, config: TranslateConfig | None = None) -> TranslatedDemo:
+    """Translate one recorded episode to ``hand`` and replay-check it (raises ValueError for a bad file)."""
+    config = config or TranslateConfig()
+    start, cpu_start = time.perf_counter(), time.process_time()
+    timings: dict[str, float] = {}
+    path = str(path)
+    episode = read_episode(path)
+    source = _source_of(path, episode, config.finger_pose)
+    timings["source"] = time.perf_counter() - start
+    meta = episode.metadata
+    kwargs = task_kwargs(meta.env_kwargs)
+    env, robot = target_env(meta.task, kwargs, hand)
+    raw = env.unwrapped
+
+    t0 = time.perf_counter()
+    q, kp_error = retarget_source(source, raw, robot, config.retarget.get(hand))
+    timings["retarget"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    env.reset(seed=meta.seed)
+    # The replay starts from the env's reset pose, not from the first retargeted
+    # frame: make that the trajectory's first frame so the filter leads from it.
+    q = q.copy()
+    q[0] = raw.data.qpos[robot.qpos_ids]
+    translated = compute_actions(robot, q, raw.data.ctrl[robot.root_act], config.actions)
+    timings["actions"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    replay = replay_actions(env, meta.seed, translated.actions, robot.qpos_ids)
+    timings["replay"] = time.perf_counter() - t0
+    n = len(replay.robot_qpos)
+    tracking = tracking_error(replay.robot_qpos, translated.qpos[:n])
+    # CPU time tells the work apart from waiting on a shared machine.
+    timings["cpu"] = time.process_time() - cpu_start
+    return TranslatedDemo(
+        source_episode=path, hand=hand, task=meta.task, env_kwargs=kwargs, seed=meta.seed,
+        translated=translated, replay=replay, keypoint_error_mm=1000.0 * kp_error, tracking=tracking,
+        seconds=time.perf_counter() - start, timings=timings,
+    )
+
+
+def _job(args: tuple[str, str, TranslateConfig]) -> TranslatedDemo | TranslationFailure:
+    """Pool entry point: a demo, or the failure (never raises, so one bad file stops nothing)."""
+    path, hand, config = args
+    try:
+        return translate_episode(path, hand, config)
+    except Exception as exc:  # noqa: BLE001  (any failure of one job is reported, the others go on)
+        return TranslationFailure(str(path), hand, f"{type(exc).__name__}: {exc}")
+
+
+# ----------------------------------------------------------------- a folder
+
+
+@dataclass
+class TranslationReport:
+    """Everything a folder translation gave: demos (kept or not), failures, timings, datasets."""
+
+    demos: list[TranslatedDemo]
+    failures: list[TranslationFailure]
+    skipped: list[str]  # unsuccessful source episodes left out
+    seconds: float
+    workers: int
+    datasets: dict[str, str] = field(default_factory=dict)  # "task|object|hand" -> Minari dataset id
+
+    def kept(self, hand: str | None = None, config: TranslateConfig | None = None) -> list[TranslatedDemo]:
+        """Demos that go into the datasets (successful replays unless ``keep_failed``)."""
+        keep_failed = bool(config and config.keep_failed)
+        return [d for d in self.demos if (hand is None or d.hand == hand) and (keep_failed or d.success)]
+
+    def summary(self, keep_failed: bool = False) -> dict[str, Any]:
+        """JSON-ready report: per hand, per task x hand cell, failures, datasets."""
+        hands: dict[str, Any] = {}
+        cells: dict[str, Any] = {}
+        names = sorted({d.hand for d in self.demos} | {f.hand for f in self.failures})
+        for hand in names:
+            demos = [d for d in self.demos if d.hand == hand]
+            hands[hand] = _stats(demos, keep_failed)
+            hands[hand]["failures"] = sum(f.hand == hand for f in self.failures)
+        for key in sorted({(d.task, _object_of(d.env_kwargs), d.hand) for d in self.demos}):
+            demos = [d for d in self.demos if (d.task, _object_of(d.env_kwargs), d.hand) == key]
+            cells["|".join(k or "-" for k in key)] = _stats(demos, keep_failed)
+        return {
+            "hands": hands,
+            "cells": cells,
+            "seconds": self.seconds,
+            "workers": self.workers,
+            "skipped_unsuccessful_sources": len(self.skipped),
+            "failures": [f.__dict__ for f in self.failures],
+            "datasets": dict(self.datasets),
+        }
+
+
+def _object_of(env_kwargs: dict[str, Any]) -> str | None:
+    return env_kwargs.get("object")
+
+
+def _stats(demos: list[TranslatedDemo], keep_failed: bool) -> dict[str, Any]:
+    """The per-hand numbers of the report."""
+    if not demos:
+        return {"translated": 0, "demos": 0, "mean_keypoint_error_mm": None, "max_keypoint_error_mm": None,
+                "replay_success_rate": None, "seconds": 0.0}
+    errors = np.concatenate([d.keypoint_error_mm.ravel() for d in demos])
+    tracking = {k: float(np.mean([d.tracking[k] for d in demos])) for k in demos[0].tracking}
+    return {
+        "translated": len(demos),
+        "demos": sum(1 for d in demos if keep_failed or d.success),
+        "mean_keypoint_error_mm": float(errors.mean()),
+        "max_keypoint_error_mm": float(errors.max()),
+        "replay_success_rate": float(np.mean([d.success for d in demos])),
+        "seconds": float(sum(d.seconds for d in demos)),
+        "stage_seconds": {k: float(sum(d.timings.get(k, 0.0) for d in demos))
+                          for k in ("source", "retarget", "actions", "replay", "cpu")},
+        "tracking": tracking,
+    }
+
+
+def select_episodes(demo_dir: str | Path, include_failed: bool = False) -> tuple[list[Path], list[str]]:
+    """Episode files to translate and the unsuccessful ones left out (unreadable files are kept: their job reports them)."""
+    import h5py
+
+    chosen, skipped = [], []
+    for path in list_episodes(demo_dir):
+        if include_failed:
+            chosen.append(path)
+            continue
+        try:
+            # The success flag alone, without reading the steps (the job reads them).
+            with h5py.File(path, "r") as f:
+                success = bool(f.attrs.get("success", False))
+        except OSError:
+            success = True  # let the job fail with read_episode's message
+        if success:
+            chosen.append(path)
+        else:
+            skipped.append(str(path))
+    return chosen, skipped
+
+
+def run_jobs(
+    paths: Sequence[str | Path],
+    hands: Sequence[str],
+    config: TranslateConfig | None = None,
+    workers: int = 2,
+    progress: bool = True,
+) -> Iterable[TranslatedDemo | TranslationFailure]:
+    """Translate every (episode, hand) pair in a process pool; yields results as they finish."""
+    from tqdm import tqdm
+
+    config = config or TranslateConfig()
+    jobs = [(str(p), h, config) for p in paths for h in hands]
+    bar = tqdm(total=len(jobs), desc="translate", unit="demo", disable=not progress)
+    try:
+        if workers <= 1 or len(jobs) <= 1:
+            for job in jobs:
+                yield _job(job)
+                bar.update()
+            return
+        # fork: workers start at once with everything imported; the parent holds no GL context.
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        with multiprocessing.get_context(method).Pool(min(workers, len(jobs))) as pool:
+            # An episode's hands travel together, so a worker extracts its source once.
+            for result in pool.imap_unordered(_job, jobs, chunksize=len(hands)):
+                yield result
+                bar.update()
+    finally:
+        bar.close()
+
+
+def translate_folder(
+    demo_dir: str | Path,
+    hands: Sequence[str] = DEFAULT_HANDS,
+    out_dir: str | Path | None = None,
+    config: TranslateConfig | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+) -> TranslationReport:
+    """Translate a folder of episodes to ``hands``; with ``out_dir`` also write the Minari datasets there."""
+    config = config or TranslateConfig()
+    workers = workers if workers is not None else min(2, os.cpu_count() or 1)
+    start = time.perf_counter()
+    paths, skipped = select_episodes(demo_dir, config.include_failed_sources)
+    demos: list[TranslatedDemo] = []
+    failures: list[TranslationFailure] = []
+    for result in run_jobs(paths, hands, config, workers, progress):
+        (failures if isinstance(result, TranslationFailure) else demos).append(result)
+    # Deterministic order whatever the pool's: by episode, then by hand.
+    demos.sort(key=lambda d: (d.source_episode, d.hand))
+    failures.sort(key=lambda f: (f.source_episode, f.hand))
+    report = TranslationReport(demos, failures, skipped, 0.0, workers)
+    if out_dir is not None:
+        from manyhands.data.minari_export import write_datasets
+
+        report.datasets = write_datasets(report.kept(config=config), out_dir)
+    report.seconds = time.perf_counter() - start
+    return report

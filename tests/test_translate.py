@@ -1,0 +1,274 @@
+"""Demo translation: actions and inverse dynamics, replay check, Minari export, bad files, the CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+
+import manyhands  # noqa: F401  (registers the envs)
+from manyhands.retarget.actions import ActionConfig, RobotModel, compute_actions, tracking_error
+from manyhands.retarget.replay import replay_actions
+
+RELOCATE = "manyhands/Relocate-v0"
+OBJECT = {"object": "tomato_soup_can"}
+
+
+def _allegro():
+    env = gym.make(RELOCATE, hand="allegro", disable_env_checker=True, **OBJECT)
+    env.reset(seed=0)
+    return env, RobotModel(env.unwrapped)
+
+
+def _known_trajectory(raw, robot: RobotModel, steps: int = 120) -> np.ndarray:
+    """A smooth reach in free space: 8 cm forward, 4 cm up, a wrist turn, fingers curling and back."""
+    q0 = raw.data.qpos[robot.qpos_ids].copy()
+    t = np.arange(steps + 1) * raw.control_dt
+    s = 0.5 - 0.5 * np.cos(np.pi * np.clip(t / 2.0, 0.0, 1.0))
+    q = np.tile(q0, (steps + 1, 1))
+    q[:, 0] += 0.08 * s
+    q[:, 2] += 0.04 * s
+    q[:, 3] += 0.2 * s
+    q[:, 5] += 0.4 * s
+    rng = raw.model.jnt_range[[raw.model.joint(n).id for n in robot.joint_names[6:]]]
+    curl = rng[:, 0] + (rng[:, 1] - rng[:, 0]) * (0.3 + 0.25 * (1 - np.cos(2 * np.pi * t[:, None] / 3.0)))
+    q[:, 6:] = q0[6:] + s[:, None] * (curl - q0[6:])
+    return q
+
+
+def test_actions_reproduce_a_known_trajectory():
+    env, robot = _allegro()
+    raw = env.unwrapped
+    q = _known_trajectory(raw, robot)
+    errors = {}
+    for feedforward in (True, False):
+        env.reset(seed=0)
+        translated = compute_actions(robot, q, raw.data.ctrl[robot.root_act], ActionConfig(feedforward=feedforward))
+        assert translated.actions.dtype == np.float32 and translated.actions.shape == (len(q) - 1, 22)
+        assert np.all(np.abs(translated.actions) <= 1.0) and translated.saturation == 0.0
+        replay = replay_actions(env, 0, translated.actions, robot.qpos_ids)
+        errors[feedforward] = tracking_error(replay.robot_qpos, translated.qpos)
+    # Open loop, through the palm-velocity and PD action space, the hand follows closely.
+    assert errors[True]["root_pos_rms_mm"] < 1.0 and errors[True]["root_pos_max_mm"] < 2.0
+    assert errors[True]["root_rot_rms_rad"] < 0.005
+    assert errors[True]["finger_rms_rad"] < 0.02 and errors[True]["finger_max_rad"] < 0.1
+    # Feeding the inverse-dynamics force (and the PD lag) forward is what makes it close.
+    assert errors[True]["root_pos_rms_mm"] < 0.5 * errors[False]["root_pos_rms_mm"]
+    assert errors[True]["finger_rms_rad"] < 0.5 * errors[False]["finger_rms_rad"]
+
+
+def test_low_pass_and_finite_differences():
+    from manyhands.retarget.actions import finite_differences, lowpass
+
+    t = np.linspace(0.0, 1.0, 41)[:, None]
+    qd, qdd = finite_differences(np.c_[t**2, np.sin(t)], 0.025)
+    assert np.allclose(qd[1:-1, 0], 2 * t[1:-1, 0]) and np.allclose(qdd[1:-1, 0], 2.0)
+    step = np.r_[np.zeros(5), np.ones(20)][:, None]
+    smooth = lowpass(step, 5.0, 0.025)
+    assert smooth[5, 0] < 0.5 and smooth[-1, 0] > 0.99 and np.all(np.diff(smooth[:, 0]) >= 0)
+    assert np.array_equal(lowpass(step, 0.0, 0.025), step)
+
+
+@pytest.mark.parametrize("hand", ["allegro", "svh"])
+def test_inverse_dynamics_is_what_the_actuators_must_apply(hand):
+    env = gym.make(RELOCATE, hand=hand, disable_env_checker=True, **OBJECT)
+    raw = env.unwrapped
+    env.reset(seed=0)
+    robot = RobotModel(raw)
+    if hand == "allegro":
+        q = _known_trajectory(raw, robot, 60)
+    else:
+        q = np.tile(raw.data.qpos[robot.qpos_ids], (61, 1))
+        q[:, 0] += np.linspace(0, 0.05, 61)
+        index = {n: i for i, n in enumerate(robot.joint_names)}
+        master = np.linspace(0, 0.6, 61)
+        q[:, index["ff_medial"]] = master
+        q[:, index["ff_distal"]] = 1.045 * master  # the coupling the model enforces
+    translated = compute_actions(robot, q, raw.data.ctrl[robot.root_act])
+    m, d = robot.model, mujoco.MjData(robot.model)  # the contact-free copy the torques came from
+    for t in (10, 30, 50):
+        d.qpos[robot.qpos_ids] = translated.qpos[t]
+        d.qvel[:] = 0.0
+        d.qvel[robot.dof_ids] = translated.qvel[t]
+        # 1. qfrc_inverse applied as a generalized force (actuators off) gives back q''.
+        d.ctrl[:] = 0.0
+        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
+        d.qfrc_applied[:] = 0.0
+        d.qfrc_applied[robot.dof_ids] = translated.joint_torque[t]
+        mujoco.mj_forward(m, d)
+        m.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
+        assert np.allclose(d.qacc[robot.dof_ids], translated.qacc[t], atol=1e-6 * (1 + np.abs(translated.qacc[t]).max()))
+        # 2. The PD actuators at the feed-forward targets produce exactly the projected forces ...
+        d.qfrc_applied[:] = 0.0
+        mujoco.mj_forward(m, d)
+        ctrl = robot.pd_target(
+            translated.actuator_force[t], d.actuator_length[robot.act_ids], d.actuator_velocity[robot.act_ids]
+        )
+        d.ctrl[robot.act_ids] = ctrl
+        mujoco.mj_forward(m, d)
+        # (MuJoCo clamps a target outside the ctrlrange, e.g. a finger resting on its stop.)
+        lo, hi = m.actuator_ctrlrange[robot.act_ids].T
+        inside = ~m.actuator_ctrllimited[robot.act_ids].astype(bool) | ((ctrl >= lo) & (ctrl <= hi))
+        assert inside[:6].all() and inside.mean() > 0.5
+        assert np.allclose(d.actuator_force[robot.act_ids][inside], translated.actuator_force[t][inside], atol=1e-9)
+        # ... and those give the reference acceleration (coupled followers through their masters).
+        if hand == "allegro":
+            assert np.allclose(d.qacc[robot.dof_ids], translated.qacc[t], atol=1e-6 * (1 + np.abs(translated.qacc[t]).max()))
+        assert translated.id_residual[t] < 1e-9
+    # 3. Stepping with qfrc_inverse applied moves the velocity by h q'' (one substep).
+    d.qpos[robot.qpos_ids], d.qvel[:] = translated.qpos[30], 0.0
+    d.qvel[robot.dof_ids] = translated.qvel[30]
+    d.qfrc_applied[:] = 0.0
+    d.qfrc_applied[robot.dof_ids] = translated.joint_torque[30]
+    m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
+    before = d.qvel[robot.dof_ids].copy()
+    mujoco.mj_step(m, d)
+    m.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
+    dv = (d.qvel[robot.dof_ids] - before) / m.opt.timestep
+    scale = 1 + np.abs(translated.qacc[30]).max()
+    assert np.abs(dv - translated.qacc[30]).max() < 0.05 * scale  # implicit damping shifts it slightly
+
+
+def test_same_seed_same_scene_for_every_hand():
+    for task, kwargs in ((RELOCATE, OBJECT), ("manyhands/FlipMug-v0", {}), ("manyhands/OpenDoor-v0", {})):
+        scenes = []
+        for hand in ("customized", "allegro", "svh", "adroit"):
+            raw = gym.make(task, hand=hand, disable_env_checker=True, **kwargs).unwrapped
+            raw.reset(seed=7)
+            pos, quat = raw.object_pose()
+            scenes.append(np.r_[pos, quat, raw.data.mocap_pos.ravel()])  # object, then targets / markers
+        for hand, scene in zip(("allegro", "svh", "adroit"), scenes[1:]):
+            assert np.allclose(scene, scenes[0], atol=1e-6), (task, hand)
+
+
+# ----------------------------------------------------------- recorded episodes
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A successful scripted-operator Relocate episode recorded through the teleop pipeline."""
+    from manyhands.hand.shape import HandShape
+    from manyhands.teleop.operator import ScriptedOperator
+    from manyhands.teleop.session import TeleopSession
+
+    out = tmp_path_factory.mktemp("demos")
+    shape = HandShape.random(0)
+    env = gym.make(RELOCATE, hand="customized", hand_kwargs={"shape": shape}, **OBJECT)
+    session = TeleopSession(env, ScriptedOperator("relocate", shape, seed=0), out_dir=out, env_id=RELOCATE,
+                            env_kwargs=dict(OBJECT))
+    session.calibrate()
+    for seed in range(6):
+        result = session.run_episode(seed=seed)
+        if result.success:
+            for other in out.glob("*.h5"):
+                if other != result.path:
+                    other.unlink()
+            session.close()
+            return result.path
+    session.close()
+    pytest.skip("the scripted operator solved none of 6 Relocate episodes")
+
+
+@pytest.fixture(scope="module")
+def translated(recorded):
+    from manyhands.retarget.translate import translate_episode
+
+    return {hand: translate_episode(recorded, hand) for hand in ("allegro", "adroit")}
+
+
+def test_source_keypoints_follow_the_recorded_states(recorded):
+    from manyhands.data.recording import read_episode
+    from manyhands.retarget.source import (
+        RESIMULATION_TOLERANCE,
+        extract_source,
+        rebuild_scene,
+        resimulate_states,
+        stale_rows,
+    )
+
+    episode = read_episode(recorded)
+    env = rebuild_scene(episode)
+    source = extract_source(episode, env, finger_pose="state")
+    assert source.n_frames == len(episode) + 1
+    # Frame 0 is the reset scene: the wrist at the task's start pose, the can on the table.
+    assert np.allclose(source.wrist_pos[0], env.wrist_pos, atol=1e-9)
+    # The wrist went where the operator put it (alignment target, PD-tracked).
+    assert np.median(np.linalg.norm(source.wrist_pos[1:] - episode["wrist_pos"], axis=1)) < 0.02
+    assert set(source.keypoints) >= {"palm", "wrist", "thumb_tip", "index_tip", "little_tip"}
+    # Re-simulating the session's commands reproduces the recording.
+    _, error = resimulate_states(episode, env)
+    good = ~stale_rows(episode)
+    assert good.any() and error < RESIMULATION_TOLERANCE
+    # "target" fingers sit where the PD targets are: closed further than the simulated ones while grasping.
+    target = extract_source(episode, env)
+    assert np.allclose(target.wrist_pos, source.wrist_pos)
+    assert not np.allclose(target.keypoints["index_tip"], source.keypoints["index_tip"])
+
+
+def test_replay_of_translated_demos_succeeds(translated):
+    assert any(d.success for d in translated.values()), {h: d.replay.stage1 for h, d in translated.items()}
+    for hand, demo in translated.items():
+        assert len(demo.actions) == len(demo.replay.observations) - 1 == len(demo.replay.rewards)
+        assert demo.translated.joint_torque.shape == demo.translated.qpos.shape
+        assert np.isfinite(demo.translated.actuator_force).all()
+        assert demo.keypoint_error_mm.mean() < 40.0
+        assert demo.tracking["root_pos_rms_mm"] < 20.0, hand
+        meta = demo.metadata()
+        assert meta["replay_success"] == demo.success and meta["source_episode"].endswith(".h5")
+
+
+def test_minari_dataset_writes_loads_and_recreates_its_env(translated, tmp_path, monkeypatch):
+    import minari
+
+    from manyhands.data.minari_export import episode_metadata, write_datasets
+
+    demo = translated["allegro"]
+    ids = write_datasets([demo], tmp_path / "minari")
+    assert list(ids.values()) == ["manyhands/relocate-tomato_soup_can-allegro-v0"]
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    data = minari.load_dataset("manyhands/relocate-tomato_soup_can-allegro-v0")
+    assert data.total_episodes == 1 and data.total_steps == len(demo.actions)
+    episode = next(data.iterate_episodes())
+    assert np.array_equal(episode.actions, demo.actions)
+    assert episode.observations.shape == demo.replay.observations.shape
+    assert episode.infos["actuator_force"].shape == (len(episode.observations), 22)
+    meta = episode_metadata(data, 0)
+    assert meta["replay_success"] == demo.success and meta["source_episode"] == demo.source_episode
+    assert meta["mean_keypoint_error_mm"] == pytest.approx(float(demo.keypoint_error_mm.mean()))
+    env = data.recover_environment()
+    assert env.unwrapped.hand.name == "allegro" and env.unwrapped.object_name == "tomato_soup_can"
+    obs, _ = env.reset(seed=demo.seed)
+    assert np.allclose(obs, episode.observations[0], atol=1e-6)
+    # The stored actions replay to the stored observations in the recreated env.
+    replay = replay_actions(env, demo.seed, episode.actions, RobotModel(env.unwrapped).qpos_ids)
+    assert np.allclose(replay.observations, episode.observations, atol=1e-5)
+    env.close()
+
+
+def test_corrupt_episode_fails_alone_and_the_cli_reports(recorded, tmp_path, capsys):
+    from manyhands.cli.main import main
+    from manyhands.retarget.translate import translate_folder
+
+    demos = tmp_path / "demos"
+    demos.mkdir()
+    shutil.copy(recorded, demos / "episode_0000.h5")
+    (demos / "episode_0001.h5").write_bytes(b"this is not an HDF5 file" * 10)
+    report = translate_folder(demos, ["allegro"], None, workers=1, progress=False)
+    assert len(report.failures) == 1 and report.failures[0].source_episode.endswith("episode_0001.h5")
+    assert "episode_0001.h5" in report.failures[0].error and "ValueError" in report.failures[0].error
+    assert [d.source_episode for d in report.demos] == [str(demos / "episode_0000.h5")]
+
+    out = tmp_path / "out"
+    assert main(["translate", str(demos), "--hands", "allegro", "--out", str(out), "--json", "--workers", "2",
+                 "--keep-failed"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    row = summary["hands"]["allegro"]
+    assert row["demos"] == 1 and row["translated"] == 1 and row["failures"] == 1
+    for key in ("mean_keypoint_error_mm", "max_keypoint_error_mm", "replay_success_rate", "seconds"):
+        assert row[key] is not None
+    assert summary["datasets"] and (out / "report.json").exists()
+    assert main(["translate", str(demos), "--hands", "nohand", "--out", str(out)]) == 2
