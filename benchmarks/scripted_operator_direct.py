@@ -1,0 +1,83 @@
+"""Success rates of the scripted operator in direct drive (no perception), per task.
+
+For every seed a fresh operator shape (``HandShape.random(1000 + seed)``), its
+customized hand, and a randomized scene (``reset(seed=seed)``); the script's
+targets go straight to ``step_joint_targets`` with confidence 1 (the env's 5 Hz
+target filter still applies). ``--noise`` perturbs the targets as perception
+would (wrist bias 5 mm, jitter 2 mm / 0.02 rad, finger noise 0.03 rad).
+Prints one JSON object: success rate, stage rates and mean times per task.
+
+Usage::
+
+    python benchmarks/scripted_operator_direct.py --seeds 50
+    python benchmarks/scripted_operator_direct.py --seeds 20 --tasks door flip --noise
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from manyhands.hand.shape import HandShape
+from manyhands.teleop.scripts import make_script
+from manyhands.teleop.scripts.base import TargetNoise, make_task_env, run_direct
+
+TASKS = {
+    "relocate_tomato_soup_can": ("relocate", "tomato_soup_can"),
+    "relocate_potted_meat_can": ("relocate", "potted_meat_can"),
+    "relocate_mustard_bottle": ("relocate", "mustard_bottle"),
+    "flip_mug": ("flip", None),
+    "open_door": ("door", None),
+}
+
+
+def evaluate(name: str, seeds: range, noise: TargetNoise | None) -> dict:
+    """Run one task over ``seeds``; rates, failures and timing."""
+    task, obj = TASKS[name]
+    results, failed = [], []
+    start = time.perf_counter()
+    for seed in seeds:
+        shape = HandShape.random(1000 + seed)
+        env = make_task_env(task, shape, obj)
+        result = run_direct(env, make_script(task, shape), seed, noise=noise)
+        env.close()
+        results.append(result)
+        if not result["success"]:
+            failed.append(seed)
+    times = [r["success_time"] for r in results if r["success_time"] is not None]
+    return {
+        "success": float(np.mean([r["success"] for r in results])),
+        "stage1": float(np.mean([r["stage1"] for r in results])),
+        "stage2": float(np.mean([r["stage2"] for r in results])),
+        "mean_success_time_s": float(np.mean(times)) if times else None,
+        "failed_seeds": failed,
+        "episodes": len(results),
+        "wall_s": round(time.perf_counter() - start, 1),
+    }
+
+
+def main() -> None:
+    """Parse arguments, evaluate, print JSON."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=50)
+    parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--tasks", nargs="*", default=list(TASKS), help=f"any of {', '.join(TASKS)} (prefixes work)")
+    parser.add_argument("--noise", action="store_true", help="perturb the targets as perception would")
+    args = parser.parse_args()
+    names = [n for n in TASKS if any(n.startswith(t) for t in args.tasks)]
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    noise = TargetNoise() if args.noise else None
+    out = {"seeds": args.seeds, "noise": args.noise, "tasks": {n: evaluate(n, seeds, noise) for n in names}}
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,105 @@
+"""``manyhands envs``: list the task environments, render a reset scene as a picture or a video."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``envs`` command group."""
+    envs = subparsers.add_parser("envs", help="task environments: list, render")
+    sub = envs.add_subparsers(dest="envs_command", required=True)
+
+    p = sub.add_parser("list", help="the registered Gymnasium ids with their keyword arguments")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--all", action="store_true", help="also the keyword arguments every env takes")
+    p.set_defaults(func=_list)
+
+    p = sub.add_parser("render", help="a picture (.png) or a short video (.mp4) of a reset scene")
+    p.add_argument("id", help="env id, e.g. manyhands/Relocate-v0 (the manyhands/ prefix may be left out)")
+    p.add_argument("--hand", default="customized", help="a name from `manyhands hands list`")
+    p.add_argument("--object", help="relocated object (Relocate only)")
+    p.add_argument("--ycb-root", type=Path, help="real YCB meshes from this directory (Relocate, FlipMug)")
+    p.add_argument("--seed", type=int, default=0, help="reset seed")
+    p.add_argument("--out", type=Path, required=True, help="FILE.png (one frame) or FILE.mp4 (a video)")
+    p.add_argument("--steps", type=int, default=100, help="video length in control steps")
+    p.add_argument("--actions", choices=("random", "zero"), default="random", help="actions of the video")
+    p.add_argument("--camera", default="operator", help="operator, side or top")
+    p.add_argument("--width", type=int, default=480)
+    p.add_argument("--height", type=int, default=360)
+    p.set_defaults(func=_render)
+
+
+def _list(args: argparse.Namespace) -> int:
+    from manyhands.sim.registration import COMMON_KWARGS, ENVS
+
+    rows = [
+        {
+            "id": e.id,
+            "description": e.description,
+            "max_episode_steps": e.max_episode_steps,
+            "kwargs": {name: {"default": default, "values": values} for name, (default, values) in e.kwargs.items()},
+        }
+        for e in ENVS
+    ]
+    if args.json:
+        out = {"envs": rows}
+        if args.all:
+            out["common_kwargs"] = COMMON_KWARGS
+        print(json.dumps(out, indent=2, default=str))
+        return 0
+    for row in rows:
+        print(f"{row['id']}  ({row['max_episode_steps']} steps) -- {row['description']}")
+        for name, kw in row["kwargs"].items():
+            values = kw["values"]
+            shown = ", ".join(values) if isinstance(values, tuple | list) else values
+            print(f"    {name}={kw['default']!r}  [{shown}]")
+    if args.all:
+        print("every env also takes:")
+        for name, value in COMMON_KWARGS.items():
+            print(f"    {name}  [{value}]")
+    return 0
+
+
+def _render(args: argparse.Namespace) -> int:
+    suffix = args.out.suffix.lower()
+    if suffix not in (".png", ".mp4"):
+        raise ValueError(f"--out must end in .png or .mp4, got {args.out}")
+    if "DISPLAY" not in os.environ:
+        # Headless: render offscreen through EGL (works on a CPU, too).
+        os.environ.setdefault("MUJOCO_GL", "egl")
+    import gymnasium as gym
+    import imageio.v2 as imageio
+
+    import manyhands  # noqa: F401  (registers the ids)
+
+    env_id = args.id if "/" in args.id else f"manyhands/{args.id}"
+    kwargs = {"hand": args.hand, "render_mode": "rgb_array", "render_width": args.width,
+              "render_height": args.height, "render_camera": args.camera}
+    if args.object is not None:
+        kwargs["object"] = args.object
+    if args.ycb_root is not None:
+        kwargs["ycb_root"] = args.ycb_root
+    env = gym.make(env_id, **kwargs)
+    try:
+        env.reset(seed=args.seed)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        if suffix == ".png":
+            imageio.imwrite(args.out, env.render())
+        else:
+            env.action_space.seed(args.seed)
+            frames = [env.render()]
+            for _ in range(args.steps):
+                action = env.action_space.sample() if args.actions == "random" else 0 * env.action_space.sample()
+                _, _, terminated, truncated, _ = env.step(action)
+                frames.append(env.render())
+                if terminated or truncated:
+                    break
+            imageio.mimwrite(args.out, frames, fps=env.metadata["render_fps"], macro_block_size=8)
+    finally:
+        env.close()
+    print(args.out)
+    return 0
