@@ -81,8 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hand", default="adroit", help="manyhands hand (default adroit, the baseline's hand)")
     parser.add_argument("--object", default="tomato_soup_can", help="relocated object")
     parser.add_argument("--steps", type=int, default=250, help="steps per chunk (one relocate episode)")
-    parser.add_argument("--chunks", type=int, default=8, help="chunks (distinct episodes) per round")
-    parser.add_argument("--rounds", type=int, default=9, help="rounds")
+    parser.add_argument("--chunks", type=int, default=16, help="chunks (distinct episodes) per round")
+    parser.add_argument("--rounds", type=int, default=5, help="rounds")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
@@ -108,16 +108,16 @@ def main(argv: list[str] | None = None) -> int:
     wall_rates: dict[str, list[float]] = {name: [] for name in envs}
     n = args.chunks * args.steps
     for _ in range(args.rounds):
-        cpu = dict.fromkeys(envs, 0.0)
-        wall = dict.fromkeys(envs, 0.0)
+        cpu_s = dict.fromkeys(envs, 0.0)
+        wall_s = dict.fromkeys(envs, 0.0)
         for k in range(args.chunks):
             for name, env in envs.items():
                 c, w = run_chunk(env, actions[name][k], args.seed + k)
-                cpu[name] += c
-                wall[name] += w
+                cpu_s[name] += c
+                wall_s[name] += w
         for name in envs:
-            rates[name].append(n / cpu[name])
-            wall_rates[name].append(n / wall[name])
+            rates[name].append(n / cpu_s[name])
+            wall_rates[name].append(n / wall_s[name])
 
     ours_rate = statistics.median(rates["manyhands"])
     base_rate = statistics.median(rates["gymnasium_robotics"])

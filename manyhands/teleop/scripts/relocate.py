@@ -43,7 +43,7 @@ GRASPS: dict[str, GraspParams] = {
     "potted_meat_can": GraspParams(box=True),
     # The bottle is held nearer the palm's heel (less distal), so the knuckles can curl
     # past its far face and the thumb meets it squarely.
-    "mustard_bottle": GraspParams(box=True, distal=0.058, gap=0.002, wrist_height=0.08),
+    "mustard_bottle": GraspParams(box=True, distal=0.062, gap=0.002, wrist_height=0.08),
 }
 
 # Phase timing (s): minimum durations; reach and approach also wait for the wrist to arrive.
