@@ -69,7 +69,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=50)
     parser.add_argument("--first-seed", type=int, default=0)
-    parser.add_argument("--tasks", nargs="*", default=list(TASKS), help=f"any of {', '.join(TASKS)} (prefixes work)")
+    parser.add_argument(
+        "--tasks", nargs="*", default=list(TASKS), help=f"any of {', '.join(TASKS)} (prefixes work)"
+    )
     parser.add_argument("--noise", action="store_true", help="perturb the targets as perception would")
     args = parser.parse_args()
     names = [n for n in TASKS if any(n.startswith(t) for t in args.tasks)]

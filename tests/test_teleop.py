@@ -101,7 +101,7 @@ def test_replay_renders_the_recorded_states(tmp_path):
     session, _ = _session(tmp_path)
     result = session.run_episode(seed=1)
     video = tmp_path / "replay.mp4"
-    assert main(["replay", str(result.path), "--out", str(video)]) == 0
+    assert main(["replay", str(result.path), "--out", str(video), "--width", "160", "--height", "120"]) == 0
     import imageio.v3 as iio
 
     frames = iio.imread(video, index=None)

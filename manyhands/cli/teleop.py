@@ -38,6 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("file", type=Path)
     p.add_argument("--out", type=Path, required=True, help="an .mp4 file")
     p.add_argument("--camera", default="operator")
+    p.add_argument("--width", type=int, default=480)
+    p.add_argument("--height", type=int, default=480)
     p.set_defaults(func=_replay)
 
     p = subparsers.add_parser("study", help="operator-study metrics of recorded episodes")
@@ -181,7 +183,8 @@ def _replay(args: argparse.Namespace) -> int:
     kwargs = dict(meta.env_kwargs)
     if meta.betas is not None and kwargs.get("hand", "customized") == "customized":
         kwargs.update(hand="customized", hand_kwargs={"shape": HandShape(meta.betas)})
-    env = gym.make(meta.task, **kwargs, render_mode="rgb_array", render_camera=args.camera)
+    env = gym.make(meta.task, **kwargs, render_mode="rgb_array", render_camera=args.camera,
+                   render_width=args.width, render_height=args.height)
     raw = env.unwrapped
     env.reset(seed=meta.seed if meta.seed is not None and meta.seed >= 0 else None)
     states = episode["state"]

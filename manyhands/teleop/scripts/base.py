@@ -27,7 +27,7 @@ MAX_WRIST_ACCEL = 3.0  # m/s^2
 MAX_WRIST_ANGULAR_SPEED = 3.0  # rad/s
 MAX_JOINT_SPEED = 6.0  # rad/s, finger joints
 # Correcting for a robot hand that sits off the operator's (see SmoothScript._watch_own_hand).
-OFFSET_STILL_SPEED = 0.06  # m/s: estimate only while the wrist moves slower than this
+OFFSET_STILL_SPEED = 0.03  # m/s: estimate only while the wrist moves slower than this
 OFFSET_TIME_CONSTANT = 0.3  # s
 OFFSET_RATE = 0.03  # m/s: the correction never moves the hand faster than this
 MAX_OFFSET = 0.03  # m
@@ -261,19 +261,24 @@ class TargetNoise:
     """Perturbations of the script's targets standing in for perception error (robustness checks).
 
     A per-episode wrist position bias (a calibration / depth error), per-frame
-    wrist jitter, and per-frame finger-angle noise; all Gaussian std.
+    wrist jitter, and per-frame finger-angle noise (all Gaussian std), and a
+    latency of a few control steps.
     """
 
     wrist_bias: float = 0.005  # m
     wrist_jitter: float = 0.002  # m
     wrist_rot_jitter: float = 0.02  # rad
     pose_jitter: float = 0.03  # rad
+    delay_steps: int = 2  # control steps of latency (camera + detector + fitting)
 
     def sampler(self, rng: np.random.Generator):
-        """A function HandTarget -> perturbed HandTarget for one episode."""
+        """A function HandTarget -> perturbed (and delayed) HandTarget for one episode."""
         bias = rng.normal(0.0, self.wrist_bias, 3)
+        queue: list[HandTarget] = []
 
         def perturb(target: HandTarget) -> HandTarget:
+            queue.append(target)
+            target = queue.pop(0) if len(queue) > self.delay_steps else queue[0]
             pos = target.wrist_pos + bias + rng.normal(0.0, self.wrist_jitter, 3)
             rot = matrix_from_rotvec(rng.normal(0.0, self.wrist_rot_jitter, 3)) @ target.wrist_rot
             pose = clip_pose(target.pose + rng.normal(0.0, self.pose_jitter, target.pose.shape))

@@ -78,7 +78,9 @@ class DoorScript(SmoothScript):
 
     def _angles(self, env) -> tuple[float, float]:
         d = env.data
-        return float(d.qpos[env.model.jnt_qposadr[self._hinge]]), float(d.qpos[env.model.jnt_qposadr[self._handle_joint]])
+        return float(d.qpos[env.model.jnt_qposadr[self._hinge]]), float(
+            d.qpos[env.model.jnt_qposadr[self._handle_joint]]
+        )
 
     def _hook_pose(self, env, handle_delta: float, door_delta: float) -> tuple[np.ndarray, np.ndarray]:
         """Wrist pose on the lever turned ``handle_delta`` further and the door swung ``door_delta`` further."""
