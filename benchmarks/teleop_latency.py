@@ -29,13 +29,13 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import gymnasium as gym  # noqa: E402
-import imageio.v2 as imageio  # noqa: E402
-import numpy as np  # noqa: E402
+import gymnasium as gym
+import imageio.v2 as imageio
+import numpy as np
 
-import manyhands  # noqa: E402, F401
-from manyhands.hand.shape import HandShape  # noqa: E402
-from manyhands.perception.drawn_hand import draw_open_hand, open_hand_landmarks  # noqa: E402
+import manyhands  # noqa: F401
+from manyhands.hand.shape import HandShape
+from manyhands.perception.drawn_hand import draw_open_hand, open_hand_landmarks
 
 
 def make_hand_video(path: Path, frames: int, still: int, size=(1280, 720), fps: float = 25.0) -> Path:

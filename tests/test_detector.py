@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 from contextlib import redirect_stdout
 from pathlib import Path
 
@@ -24,21 +23,12 @@ from manyhands.data.landmark_stream import read_landmark_stream
 from manyhands.hand.shape import N_SHAPE
 from manyhands.perception.detector import HandDetector, detect_video, lookup_depth
 from manyhands.perception.drawn_hand import SKIN, draw_open_hand, open_hand_landmarks  # noqa: F401
-from manyhands.perception.hand_model_file import WHEEL_BUNDLE_SHA256, fetch_hand_model
 from manyhands.perception.sources import open_source as open_stream
 from manyhands.perception.types import CameraFrame
 
 WIDTH, HEIGHT = 640, 480
 
 
-@pytest.fixture(scope="session")
-def hand_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """hand_landmarker.task built from the mediapipe 0.10.21 wheel (local copy or PyPI download)."""
-    wheel = os.environ.get("MANYHANDS_MEDIAPIPE_WHEEL")
-    cache = tmp_path_factory.mktemp("mediapipe_model")
-    path, digest = fetch_hand_model(cache, source="wheel", wheel=Path(wheel) if wheel else None)
-    assert digest == WHEEL_BUNDLE_SHA256
-    return path
 
 
 # ------------------------------------------------------------------ a hand to detect

@@ -298,7 +298,7 @@ def test_no_object_or_pickled_data_in_files(tmp_path: Path) -> None:
 
 def test_a_reused_buffer_is_copied_per_step(tmp_path):
     """Callers reuse one state array between steps (mj_getState into a buffer): every row must differ."""
-    from manyhands.data.recording import EpisodeMetadata, EpisodeWriter, STEP_FIELDS, read_episode
+    from manyhands.data.recording import STEP_FIELDS, EpisodeMetadata, EpisodeWriter, read_episode
 
     buf = np.zeros(5)
     writer = EpisodeWriter(tmp_path / "e.h5", EpisodeMetadata(task="t"))

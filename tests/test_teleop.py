@@ -10,9 +10,10 @@ import pytest
 
 import manyhands  # noqa: F401
 from manyhands.data.recording import read_episode
+from manyhands.geometry import quat_to_mat
 from manyhands.hand.shape import HandShape
 from manyhands.perception.synthetic import DetectorNoise
-from manyhands.teleop.operator import OperatorConfig, ScriptedOperator, quat_to_rot
+from manyhands.teleop.operator import OperatorConfig, ScriptedOperator
 from manyhands.teleop.scripts.base import HandTarget
 from manyhands.teleop.session import TeleopSession
 from manyhands.teleop.study import summarize
@@ -27,7 +28,7 @@ class ReachDown:
 
     def reset(self, env, rng):
         self.start = np.asarray(env.wrist_pos, dtype=float)
-        self.rot = quat_to_rot(env.wrist_quat)
+        self.rot = quat_to_mat(env.wrist_quat)
 
     def __call__(self, env, t):
         u = min(t, 1.0)

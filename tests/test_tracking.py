@@ -110,7 +110,7 @@ def test_pnp_recovers_wrist_without_depth():
     frame = synthesize_frame(kp, camera, 0.0, rng, DetectorNoise.none())
     wrist_frame = forward_kinematics(SKELETON, pose)
     rot_true = camera.rotation.T  # the wrist frame is the world's
-    pos, rot, rms = wrist_from_pnp(frame.image[:, :2], frame.intrinsics, wrist_frame, rot_true @ _tilt(0.2))
+    pos, _, rms = wrist_from_pnp(frame.image[:, :2], frame.intrinsics, wrist_frame, rot_true @ _tilt(0.2))
     assert np.linalg.norm(pos - cam[0]) < 0.005
     assert rms < 1.0
 

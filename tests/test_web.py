@@ -23,7 +23,6 @@ import pytest
 
 from manyhands.data.recording import read_episode
 from manyhands.perception.drawn_hand import draw_open_hand, open_hand_landmarks
-from manyhands.perception.hand_model_file import WHEEL_BUNDLE_SHA256, fetch_hand_model
 from manyhands.perception.types import CameraFrame, LandmarkFrame
 from manyhands.web.controller import ConsoleConfig, make_detector
 from manyhands.web.fakecam import find_chromium, hand_clip, launch_chromium, shrink_png
@@ -39,16 +38,6 @@ from manyhands.web.protocol import (
 )
 from manyhands.web.server import ServerOptions, WebConsole
 from manyhands.web.source import BrowserCameraSource
-
-
-@pytest.fixture(scope="session")
-def hand_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """hand_landmarker.task built from the mediapipe 0.10.21 wheel (as tests/test_detector.py gets it)."""
-    wheel = os.environ.get("MANYHANDS_MEDIAPIPE_WHEEL")
-    cache = tmp_path_factory.mktemp("mediapipe_model")
-    path, digest = fetch_hand_model(cache, source="wheel", wheel=Path(wheel) if wheel else None)
-    assert digest == WHEEL_BUNDLE_SHA256
-    return path
 
 
 def _jpeg(rgb: np.ndarray, quality: int = 85) -> bytes:

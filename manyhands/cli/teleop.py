@@ -191,7 +191,7 @@ def _replay(args: argparse.Namespace) -> int:
     if states.shape[1] != mujoco.mj_stateSize(raw.model, meta.state_spec):
         raise ValueError(f"{args.file}: its states do not fit the rebuilt scene ({meta.task})")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    fps = max(1, int(round(1.0 / meta.timestep))) if meta.timestep else 40
+    fps = max(1, round(1.0 / meta.timestep)) if meta.timestep else 40
     with imageio.get_writer(str(args.out), fps=fps, macro_block_size=1) as writer:
         for state in states:
             mujoco.mj_setState(raw.model, raw.data, np.ascontiguousarray(state), meta.state_spec)

@@ -21,7 +21,7 @@ from manyhands.hand.shape import HandShape
 from manyhands.hand.skeleton import FINGER_LANDMARKS, WRIST
 from manyhands.perception.confidence import ShapeConsistency, calibrate_sigma
 from manyhands.perception.types import LandmarkFrame
-from manyhands.perception.wrist_pose import translation_from_pixels, default_intrinsics, wrist_from_depth
+from manyhands.perception.wrist_pose import default_intrinsics, translation_from_pixels, wrist_from_depth
 
 
 @dataclass

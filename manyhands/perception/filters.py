@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from manyhands.geometry import mat_to_quat, quat_to_mat
+
 
 def lowpass_alpha(cutoff_hz: float, rate_hz: float) -> float:
     """Smoothing factor of a discrete first-order low-pass (RC) filter."""
@@ -49,22 +51,6 @@ def filter_trajectory(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.nda
     return out
 
 
-def _rot_to_quat(rot: np.ndarray) -> np.ndarray:
-    import mujoco
-
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot, dtype=float).ravel())
-    return quat
-
-
-def _quat_to_rot(quat: np.ndarray) -> np.ndarray:
-    import mujoco
-
-    mat = np.zeros(9)
-    mujoco.mju_quat2Mat(mat, quat / np.linalg.norm(quat))
-    return mat.reshape(3, 3)
-
-
 class RotationLowPass:
     """First-order low-pass on rotations: slerp from the state towards each new sample."""
 
@@ -74,7 +60,7 @@ class RotationLowPass:
 
     def reset(self, rot: np.ndarray | None = None) -> None:
         """Forget the state (or start from ``rot``)."""
-        self.quat = None if rot is None else _rot_to_quat(rot)
+        self.quat = None if rot is None else mat_to_quat(rot)
 
     def __call__(self, rot: np.ndarray) -> np.ndarray:
         """Filter one rotation matrix; NaN input holds the state."""
@@ -82,8 +68,8 @@ class RotationLowPass:
         if not np.all(np.isfinite(rot)):
             if self.quat is None:
                 raise ValueError("the first rotation of a filter must be finite")
-            return _quat_to_rot(self.quat)
-        q = _rot_to_quat(rot)
+            return quat_to_mat(self.quat)
+        q = mat_to_quat(rot)
         if self.quat is None:
             self.quat = q
         else:
@@ -92,7 +78,7 @@ class RotationLowPass:
             # Normalized lerp: for the small steps of a 5 Hz filter it equals slerp.
             self.quat = self.quat + self.alpha * (q - self.quat)
             self.quat /= np.linalg.norm(self.quat)
-        return _quat_to_rot(self.quat)
+        return quat_to_mat(self.quat)
 
 
 class JumpGuard:

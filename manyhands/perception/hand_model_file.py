@@ -114,7 +114,7 @@ def download_wheel(dest: Path) -> Path:
     dest.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--only-binary=:all:",
            "-d", str(dest), WHEEL_REQUIREMENT]
-    result = subprocess.run(cmd, capture_output=True, text=True)
+    result = subprocess.run(cmd, capture_output=True, text=True, check=False)  # the error is reported below
     wheels = sorted(dest.glob("mediapipe-0.10.21-*.whl"))
     if result.returncode != 0 or not wheels:
         raise RuntimeError(f"could not download {WHEEL_REQUIREMENT}: {result.stderr.strip()[-500:]}")

@@ -17,9 +17,10 @@ retargeting. Built with ``MjSpec`` from :class:`~manyhands.hand.shape.RestSkelet
 
 from __future__ import annotations
 
-import numpy as np
 import mujoco
+import numpy as np
 
+from manyhands.geometry import mat_to_quat
 from manyhands.hand.limits import POSE_LOWER, POSE_UPPER
 from manyhands.hand.shape import HandShape, RestSkeleton
 from manyhands.hand.skeleton import (
@@ -47,12 +48,6 @@ _SKIN = (0.85, 0.68, 0.58, 1.0)
 _PALM = (0.78, 0.60, 0.52, 1.0)
 
 
-def _quat_from_matrix(rot: np.ndarray) -> np.ndarray:
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot, dtype=float).ravel())
-    return quat
-
-
 def _add_palm(root: mujoco.MjsBody, skeleton: RestSkeleton) -> None:
     """Palm boxes (wrist -> each finger MCP) and the wrist -> thumb CMC capsule."""
     bases = skeleton.base_offsets
@@ -72,7 +67,7 @@ def _add_palm(root: mujoco.MjsBody, skeleton: RestSkeleton) -> None:
             name=f"palm_{FINGERS[f]}",
             type=mujoco.mjtGeom.mjGEOM_BOX,
             pos=0.5 * end,
-            quat=_quat_from_matrix(rot),
+            quat=mat_to_quat(rot),
             size=[0.5 * length, half_width, PALM_HALF_THICKNESS],
             density=DENSITY,
             rgba=_PALM,
@@ -101,7 +96,7 @@ def _add_finger(spec: mujoco.MjSpec, root: mujoco.MjsBody, skeleton: RestSkeleto
     for k in range(3):
         j = 3 * f + k
         if k == 0:
-            pos, quat = skeleton.base_offsets[f], _quat_from_matrix(skeleton.base_rotations[f])
+            pos, quat = skeleton.base_offsets[f], mat_to_quat(skeleton.base_rotations[f])
         else:
             pos, quat = np.array([skeleton.segment_lengths[f, k - 1], 0.0, 0.0]), np.array([1.0, 0, 0, 0])
         body = parent.add_body(name=JOINT_NAMES[j], pos=pos, quat=quat)

@@ -23,6 +23,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from manyhands.geometry import mat_to_quat
+
 GROUP_VISUAL = 2
 GROUP_COLLISION = 3
 GROUP_SITE = 4
@@ -72,13 +74,6 @@ def rpy_to_quat(rpy: Sequence[float]) -> np.ndarray:
     # Fixed-axis XYZ equals R = Rz(y) Ry(p) Rx(r).
     q = quat_mul(axis_angle_quat([0, 0, 1], y), axis_angle_quat([0, 1, 0], p))
     return quat_mul(q, axis_angle_quat([1, 0, 0], r))
-
-
-def mat_to_quat(mat: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3x3) to a unit w-x-y-z quaternion."""
-    out = np.zeros(4)
-    mujoco.mju_mat2Quat(out, np.asarray(mat, float).reshape(9))
-    return out
 
 
 def compose(pos_a, quat_a, pos_b, quat_b) -> tuple[np.ndarray, np.ndarray]:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from manyhands.geometry import mat_to_quat, quat_to_mat  # noqa: F401  (re-exported for the tasks)
 from manyhands.robots.base import RobotHand
 
 TABLE_HALF_SIZE = (0.60, 0.60, 0.025)  # table top box, half extents (m)
@@ -66,18 +67,6 @@ def yaw_quat(yaw: float) -> np.ndarray:
     return np.array([np.cos(0.5 * yaw), 0.0, 0.0, np.sin(0.5 * yaw)])
 
 
-def mat_to_quat(rot: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) -> quaternion (w-x-y-z)."""
-    out = np.empty(4)
-    mujoco.mju_mat2Quat(out, np.ascontiguousarray(rot, dtype=float).ravel())
-    return out
-
-
-def quat_to_mat(quat: np.ndarray) -> np.ndarray:
-    """Quaternion (w-x-y-z) -> rotation matrix (3, 3)."""
-    out = np.empty(9)
-    mujoco.mju_quat2Mat(out, np.asarray(quat, dtype=float))
-    return out.reshape(3, 3)
 
 
 def look_at_quat(pos, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:

@@ -18,9 +18,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import mujoco
 import numpy as np
 
+from manyhands.geometry import quat_to_mat
 from manyhands.hand.kinematics import forward_kinematics
 from manyhands.hand.shape import HandShape
 from manyhands.perception.sources.base import LandmarkSource
@@ -28,13 +28,6 @@ from manyhands.perception.synthetic import DetectorNoise, VirtualCamera, synthes
 from manyhands.perception.types import LandmarkFrame
 
 TASKS = ("relocate", "flip", "door")
-
-
-def quat_to_rot(quat) -> np.ndarray:
-    """w-x-y-z quaternion -> rotation matrix."""
-    mat = np.zeros(9)
-    mujoco.mju_quat2Mat(mat, np.asarray(quat, dtype=float))
-    return mat.reshape(3, 3)
 
 
 @dataclass
@@ -114,7 +107,7 @@ class ScriptedOperator(LandmarkSource):
 
         if self.phase == "calibrate":
             jitter = self.rng.normal(0.0, self.config.calibration_jitter, 3)
-            return HandTarget(np.asarray(self.env.wrist_pos, dtype=float) + jitter, quat_to_rot(self.env.wrist_quat),
+            return HandTarget(np.asarray(self.env.wrist_pos, dtype=float) + jitter, quat_to_mat(self.env.wrist_quat),
                               np.zeros((15, 3)))
         return self.script(self.env, t)
 

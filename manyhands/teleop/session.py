@@ -16,20 +16,21 @@ nothing partial as final (the episode in progress stays a ``.partial.h5``).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import mujoco
 import numpy as np
 
 from manyhands.data.recording import EpisodeMetadata, EpisodeWriter, default_state_spec
+from manyhands.geometry import quat_to_mat
 from manyhands.perception.calibration import Calibration, CalibrationConfig, Calibrator
 from manyhands.perception.sources.base import SourceDisconnected
 from manyhands.perception.tracker import HandTracker, TrackerConfig
 from manyhands.perception.types import CameraFrame, HandState, LandmarkFrame
 from manyhands.teleop.alignment import SceneAlignment
-from manyhands.teleop.operator import quat_to_rot
 from manyhands.teleop.view import ViewStatus, compose_view
 
 
@@ -226,7 +227,7 @@ class TeleopSession:
             from manyhands.teleop.specified import SpecifiedHandDriver
 
             driver = SpecifiedHandDriver(env, tracker.skeleton)
-        start_rot = quat_to_rot(env.wrist_quat)
+        start_rot = quat_to_mat(env.wrist_quat)
         alignment = SceneAlignment.from_calibration(
             self.calibration, np.asarray(env.wrist_pos, dtype=float), start_rot, self.config.motion_scale
         )
@@ -260,10 +261,10 @@ class TeleopSession:
                 # Control steps until simulated time catches up with the frame clock.
                 frame_end = (frame_index + 1) / self.fps
                 while steps < horizon and steps * env.control_dt < frame_end - 1e-9:
-                    _, reward, _, truncated, info = env.step_joint_targets(root_target, fingers, hand.confidence)
+                    _, reward, _, _, info = env.step_joint_targets(root_target, fingers, hand.confidence)
                     steps += 1
-                    for key in stage_times:
-                        if info.get(key) and stage_times[key] is None:
+                    for key, reached in stage_times.items():
+                        if info.get(key) and reached is None:
                             stage_times[key] = steps * env.control_dt
                     if writer is not None:
                         mujoco.mj_getState(env.model, env.data, state_buf, default_state_spec())

@@ -75,7 +75,7 @@ def compose_view(
         camera = np.full((size[1], size[0], 3), 28, np.uint8)
     camera = draw_landmarks(camera, landmarks)
     # An even width: H.264 encoders refuse odd frame sizes.
-    cam_width = 2 * int(round(camera.shape[1] * height / camera.shape[0] / 2))
+    cam_width = 2 * round(camera.shape[1] * height / camera.shape[0] / 2)
     camera = cv2.resize(camera, (cam_width, height), interpolation=cv2.INTER_AREA)
     top = np.concatenate([scene, camera], axis=1)
     panel = np.full((panel_height, top.shape[1], 3), 18, np.uint8)

@@ -20,11 +20,14 @@ FINGER_CLOSE = np.array([1.57, 1.0, 0.5])
 PRESHAPE_FRACTION = 0.15
 # Thumb opposed before the approach (DESIGN.md §5: the decisive part): the
 # metacarpal swung ~1.5 rad out of the palm plane (positive CMC abduction is
-# palmar), the pad rolled (CMC twist) to face the fingers.
-THUMB_OPPOSED = np.array([[1.5, 0.6, 0.5], [0.0, 0.1, 0.0], [0.0, 0.1, 0.0]])
+# palmar). The rest frame's thumb is already pronated so its pad faces the
+# fingers once swung; no extra CMC twist: a roll about the straight thumb's own
+# axis moves no landmark, so the pose fit cannot see it (fits it as ~0) and a
+# grasp that needed it would fail through the perception pipeline.
+THUMB_OPPOSED = np.array([[1.5, 0.6, 0.0], [0.0, 0.1, 0.0], [0.0, 0.1, 0.0]])
 # The thumb pressing in when the hand closes (CMC flexing towards the fingers, MCP and
 # IP curling over the object).
-THUMB_CLOSED = np.array([[1.6, 1.4, 0.5], [0.0, 1.13, 0.0], [0.0, 1.45, 0.0]])
+THUMB_CLOSED = np.array([[1.6, 1.4, 0.0], [0.0, 1.13, 0.0], [0.0, 1.45, 0.0]])
 
 
 def flat() -> np.ndarray:
