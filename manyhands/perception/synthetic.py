@@ -51,12 +51,14 @@ class VirtualCamera:
         return (np.asarray(points) - self.position) @ self.rotation
 
     @classmethod
-    def looking_down_at(cls, target: np.ndarray, distance: float = 0.5, has_depth: bool = True) -> VirtualCamera:
+    def looking_down_at(cls, target: np.ndarray, distance: float = 0.5, has_depth: bool = True,
+                        fov_deg: float = 60.0) -> VirtualCamera:
         """A camera ``distance`` above ``target`` looking straight down (image x = world x)."""
         # Columns are the camera's x, y, z axes in the world: x = +x, y = -y, z = -z.
         rotation = np.column_stack([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
         position = np.asarray(target, dtype=float) + np.array([0.0, 0.0, distance])
-        return cls(rotation=rotation, position=position, has_depth=has_depth)
+        return cls(intrinsics=default_intrinsics(640, 480, fov_deg), rotation=rotation, position=position,
+                   has_depth=has_depth)
 
 
 def synthesize_frame(

@@ -36,7 +36,8 @@ class OperatorConfig:
 
     fps: float = 25.0
     noise: DetectorNoise = field(default_factory=DetectorNoise)
-    camera_height: float = 0.7  # m above the robot's start pose, looking down
+    camera_height: float = 0.8  # m above the robot's start pose, looking down at the workspace centre
+    camera_fov_deg: float = 75.0  # wide enough to keep the hand in view across every task
     camera_has_depth: bool = True  # an RGB-D camera, as the paper's iPad
     calibration_jitter: float = 0.001  # m, the hand is never perfectly still
 
@@ -86,8 +87,9 @@ class ScriptedOperator(LandmarkSource):
         """Watch (and calibrate against) this env (the unwrapped ManyHandsEnv)."""
         self.env = env
         start = np.asarray(env.wrist_pos, dtype=float)
+        centre = np.array([0.0, 0.0, start[2]])  # the scene's objects lie around the world origin
         self.camera = VirtualCamera.looking_down_at(
-            start + np.array([0.15, 0.0, 0.0]), self.config.camera_height, self.config.camera_has_depth
+            centre, self.config.camera_height, self.config.camera_has_depth, self.config.camera_fov_deg
         )
 
     def begin_calibration(self) -> None:

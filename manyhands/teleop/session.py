@@ -120,6 +120,8 @@ class TeleopSession:
         self._last_image: np.ndarray | None = None
         self._detect_seconds = 0.0
         self._status = ViewStatus(task=env_id or self.env.task_name)
+        if calibration is not None:
+            self._status.mode, self._status.calibration_progress = "ready", 1.0
         if hasattr(source, "attach"):
             source.attach(self.env)
         if not source.is_open:
@@ -164,6 +166,7 @@ class TeleopSession:
     # ------------------------------------------------------------ calibration
     def calibrate(self) -> Calibration:
         """Read frames until the operator's flat, still hand has been calibrated."""
+        self.env.reset(seed=0)  # the operator sees the scene (and the robot at its start pose) meanwhile
         if hasattr(self.source, "begin_calibration"):
             self.source.begin_calibration()
         calibrator = Calibrator(self.config.calibration)
