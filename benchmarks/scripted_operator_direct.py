@@ -3,14 +3,15 @@
 For every seed a fresh operator shape (``HandShape.random(1000 + seed)``), its
 customized hand, and a randomized scene (``reset(seed=seed)``); the script's
 targets go straight to ``step_joint_targets`` with confidence 1 (the env's 5 Hz
-target filter still applies). ``--noise`` perturbs the targets as perception
-would (wrist bias 5 mm, jitter 2 mm / 0.02 rad, finger noise 0.03 rad).
+target filter still applies). ``--noise pipeline`` perturbs the targets as the
+perception pipeline does (wrist bias 5 mm, jitter 3 mm / 0.07 rad, finger noise
+0.1 rad, 2 steps of latency); ``--noise mild`` with 1 deg orientation jitter.
 Prints one JSON object: success rate, stage rates and mean times per task.
 
 Usage::
 
     python benchmarks/scripted_operator_direct.py --seeds 50
-    python benchmarks/scripted_operator_direct.py --seeds 20 --tasks door flip --noise
+    python benchmarks/scripted_operator_direct.py --seeds 20 --tasks door flip --noise pipeline --filter-hz 2
 """
 
 from __future__ import annotations
@@ -39,14 +40,14 @@ TASKS = {
 }
 
 
-def evaluate(name: str, seeds: range, noise: TargetNoise | None) -> dict:
+def evaluate(name: str, seeds: range, noise: TargetNoise | None, filter_hz: float = 5.0) -> dict:
     """Run one task over ``seeds``; rates, failures and timing."""
     task, obj = TASKS[name]
     results, failed = [], []
     start = time.perf_counter()
     for seed in seeds:
         shape = HandShape.random(1000 + seed)
-        env = make_task_env(task, shape, obj)
+        env = make_task_env(task, shape, obj, teleop_filter_hz=filter_hz)
         result = run_direct(env, make_script(task, shape), seed, noise=noise)
         env.close()
         results.append(result)
@@ -72,12 +73,19 @@ def main() -> None:
     parser.add_argument(
         "--tasks", nargs="*", default=list(TASKS), help=f"any of {', '.join(TASKS)} (prefixes work)"
     )
-    parser.add_argument("--noise", action="store_true", help="perturb the targets as perception would")
+    parser.add_argument(
+        "--noise",
+        choices=("none", "mild", "pipeline"),
+        default="none",
+        help="perturb the targets: mild (1 deg orientation jitter) or as the perception pipeline does",
+    )
+    parser.add_argument("--filter-hz", type=float, default=5.0, help="the env's teleop target filter cutoff")
     args = parser.parse_args()
     names = [n for n in TASKS if any(n.startswith(t) for t in args.tasks)]
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    noise = TargetNoise() if args.noise else None
-    out = {"seeds": args.seeds, "noise": args.noise, "tasks": {n: evaluate(n, seeds, noise) for n in names}}
+    noise = {"none": None, "mild": TargetNoise.mild(), "pipeline": TargetNoise()}[args.noise]
+    tasks = {n: evaluate(n, seeds, noise, args.filter_hz) for n in names}
+    out = {"seeds": args.seeds, "noise": args.noise, "filter_hz": args.filter_hz, "tasks": tasks}
     print(json.dumps(out, indent=2))
 
 

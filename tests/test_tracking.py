@@ -161,14 +161,35 @@ def test_tracker_follows_the_hand_and_holds_on_bad_frames(calibration):
     assert np.median(errors) < 0.008
     assert state.confidence > 0.5
     last = state
-    lost = tracker.update(LandmarkFrame.missing(2.0))
-    assert not lost.tracking and lost.confidence == 0.0
-    assert np.allclose(lost.pose, last.pose) and np.allclose(lost.wrist_pos, last.wrist_pos)
-    nan = synthesize_frame(kp, camera, 2.04, rng, DetectorNoise.none())
+    # A lost hand holds still; its confidence holds for a couple of frames, then falls to 0.
+    confidences = []
+    for k in range(8):
+        lost = tracker.update(LandmarkFrame.missing(2.0 + 0.04 * k))
+        assert not lost.tracking
+        assert np.allclose(lost.pose, last.pose) and np.allclose(lost.wrist_pos, last.wrist_pos)
+        confidences.append(lost.confidence)
+    assert confidences[0] == pytest.approx(last.confidence)
+    assert all(b <= a for a, b in zip(confidences, confidences[1:])) and confidences[-1] < 0.05 * last.confidence
+    nan = synthesize_frame(kp, camera, 2.4, rng, DetectorNoise.none())
     nan.world[3] = np.nan
-    assert tracker.update(nan).confidence == 0.0
+    held = tracker.update(nan)
+    assert not held.tracking and held.confidence < 0.05 * last.confidence
     jumped = forward_kinematics(SKELETON, pose, wrist + [0.3, 0, 0])
-    assert not tracker.update(synthesize_frame(jumped, camera, 2.08, rng, DetectorNoise.none())).tracking
+    assert not tracker.update(synthesize_frame(jumped, camera, 2.44, rng, DetectorNoise.none())).tracking
+
+
+def test_one_euro_filter_smooths_a_still_hand_and_follows_a_fast_one():
+    from manyhands.perception.filters import OneEuroFilter
+
+    rng = np.random.default_rng(7)
+    f = OneEuroFilter(25.0, min_cutoff=1.0, beta=4.0)
+    still = [f(rng.normal(0, 0.003, 3)) for _ in range(100)]
+    assert np.std(still[20:]) < 0.45 * 0.003  # jitter cut (a fixed 1 Hz low-pass: 0.33)
+    f.reset()
+    t = np.arange(50) / 25.0
+    moving = np.stack([f(np.array([0.5 * ti, 0, 0])) for ti in t])  # 0.5 m/s
+    lag = 0.5 * t[-1] - moving[-1, 0]
+    assert lag < 0.03  # a 1 Hz low-pass would lag 8 cm behind
 
 
 def test_tracker_mirrors_a_left_hand(calibration):

@@ -104,3 +104,63 @@ class JumpGuard:
             return True
         self.rejected += 1
         return False
+
+
+class OneEuroFilter:
+    """The One-Euro filter (Casiez et al., CHI 2012): a low-pass whose cutoff rises with speed.
+
+    Still hands get a low cutoff (little jitter), fast ones a high cutoff (little
+    lag): what a teleoperated grasp needs, since a held object is shaken loose by
+    jitter, a reach is spoiled by lag. Works on vectors; NaN input holds the state.
+    """
+
+    def __init__(self, rate_hz: float, min_cutoff: float = 1.0, beta: float = 1.0, d_cutoff: float = 1.0):
+        if rate_hz <= 0 or min_cutoff <= 0 or d_cutoff <= 0 or beta < 0:
+            raise ValueError("rate and cutoffs must be positive, beta >= 0")
+        self.rate_hz, self.min_cutoff, self.beta, self.d_cutoff = rate_hz, min_cutoff, beta, d_cutoff
+        self.value: np.ndarray | None = None
+        self._speed: np.ndarray | None = None
+
+    def reset(self, value: np.ndarray | None = None) -> None:
+        """Forget the state (or start from ``value``)."""
+        self.value = None if value is None else np.array(value, dtype=float)
+        self._speed = None
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Filter one sample; returns the filtered value (a copy)."""
+        x = np.asarray(x, dtype=float)
+        if self.value is None:
+            if not np.all(np.isfinite(x)):
+                raise ValueError("the first sample of a One-Euro filter must be finite")
+            self.value, self._speed = x.copy(), np.zeros_like(x)
+            return x.copy()
+        if not np.all(np.isfinite(x)):
+            return self.value.copy()
+        speed = (x - self.value) * self.rate_hz
+        self._speed += lowpass_alpha(self.d_cutoff, self.rate_hz) * (speed - self._speed)
+        cutoff = self.min_cutoff + self.beta * float(np.linalg.norm(self._speed))
+        self.value += lowpass_alpha(cutoff, self.rate_hz) * (x - self.value)
+        return self.value.copy()
+
+
+class RotationOneEuro:
+    """One-Euro filtering of rotations, on the quaternion (kept in one hemisphere, renormalized)."""
+
+    def __init__(self, rate_hz: float, min_cutoff: float = 1.0, beta: float = 1.0, d_cutoff: float = 1.0):
+        self._filter = OneEuroFilter(rate_hz, min_cutoff, beta, d_cutoff)
+
+    def reset(self) -> None:
+        """Forget the state."""
+        self._filter.reset()
+
+    def __call__(self, rot: np.ndarray) -> np.ndarray:
+        """Filter one rotation matrix; NaN input holds the state."""
+        rot = np.asarray(rot, dtype=float)
+        if not np.all(np.isfinite(rot)):
+            if self._filter.value is None:
+                raise ValueError("the first rotation of a filter must be finite")
+            return quat_to_mat(self._filter.value)
+        q = mat_to_quat(rot)
+        if self._filter.value is not None and np.dot(q, self._filter.value) < 0:
+            q = -q  # the same rotation, on the filter state's side
+        return quat_to_mat(self._filter(q))

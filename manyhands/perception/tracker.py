@@ -16,7 +16,7 @@ from manyhands.hand.fitting import fit_pose
 from manyhands.hand.skeleton import WRIST
 from manyhands.perception.calibration import Calibration, frame_intrinsics
 from manyhands.perception.confidence import ShapeConsistency
-from manyhands.perception.filters import JumpGuard, LowPassFilter, RotationLowPass
+from manyhands.perception.filters import JumpGuard, LowPassFilter, OneEuroFilter, RotationLowPass, RotationOneEuro
 from manyhands.perception.types import HandState, LandmarkFrame
 from manyhands.perception.wrist_pose import translation_from_pixels, wrist_from_depth, wrist_from_pnp
 
@@ -31,6 +31,16 @@ class TrackerConfig:
     max_residual: float = 0.02  # m, mean keypoint residual above which a fit is not trusted
     fit_iterations: int = 6
     init_sigma: float | None = 0.15  # rad: pull each frame's fit towards the last (steadier fingers)
+    # One-Euro filter on the wrist (None: off). Jitter of a few degrees at the wrist
+    # shakes a held object loose, lag spoils a reach: the cutoff rises with speed.
+    wrist_min_cutoff_hz: float | None = 1.0
+    wrist_beta: float = 4.0  # cutoff gain per m/s of wrist speed
+    rotation_min_cutoff_hz: float = 0.8
+    rotation_beta: float = 2.0  # cutoff gain per unit/s of quaternion speed (~ half the rad/s)
+    # A frame or two without a hand is detector noise: hold the confidence that long,
+    # then let it fall (halving each frame), so a grasp does not go limp at once.
+    dropout_hold_frames: int = 2
+    dropout_decay: float = 0.5
 
 
 def mirror_frame(frame: LandmarkFrame) -> LandmarkFrame:
@@ -61,6 +71,12 @@ class HandTracker:
         self._pose_filter = LowPassFilter(cutoff, self.config.rate_hz) if cutoff else None
         self._pos_filter = LowPassFilter(cutoff, self.config.rate_hz) if cutoff else None
         self._rot_filter = RotationLowPass(cutoff, self.config.rate_hz) if cutoff else None
+        c = self.config
+        self._wrist_pos_euro = self._wrist_rot_euro = None
+        if c.wrist_min_cutoff_hz:
+            self._wrist_pos_euro = OneEuroFilter(c.rate_hz, c.wrist_min_cutoff_hz, c.wrist_beta)
+            self._wrist_rot_euro = RotationOneEuro(c.rate_hz, c.rotation_min_cutoff_hz, c.rotation_beta)
+        self._misses = 0
         self.last = HandState(
             timestamp=0.0, wrist_pos=calibration.wrist_pos.copy(), wrist_rot=calibration.wrist_rot.copy()
         )
@@ -68,17 +84,21 @@ class HandTracker:
     def reset(self) -> None:
         """Forget the motion history (the next frame is taken as it is)."""
         self._jump.reset()
-        for f in (self._pose_filter, self._pos_filter, self._rot_filter):
+        self._misses = 0
+        for f in (self._pose_filter, self._pos_filter, self._rot_filter, self._wrist_pos_euro, self._wrist_rot_euro):
             if f is not None:
                 f.reset()
 
     def _hold(self, frame: LandmarkFrame, betas: np.ndarray | None = None) -> HandState:
-        state = HandState(
+        self._misses += 1
+        c = self.config
+        fading = max(0, self._misses - c.dropout_hold_frames)
+        confidence = self.last.confidence * c.dropout_decay**fading if self._misses <= 30 else 0.0
+        return HandState(
             timestamp=frame.timestamp, pose=self.last.pose.copy(), wrist_pos=self.last.wrist_pos.copy(),
-            wrist_rot=self.last.wrist_rot.copy(), confidence=0.0, betas=betas, tracking=False,
+            wrist_rot=self.last.wrist_rot.copy(), confidence=float(confidence), betas=betas, tracking=False,
             index=frame.index,
         )
-        return state
 
     def update(self, frame: LandmarkFrame) -> HandState:
         """Process one frame; always returns a state (held with confidence 0 when the frame is bad)."""
@@ -107,6 +127,9 @@ class HandTracker:
         if not self._jump.accept(pos):
             return self._hold(frame, betas)
         pose = np.asarray(fit.pose)
+        if self._wrist_pos_euro is not None:
+            pos = self._wrist_pos_euro(pos)
+            rot = self._wrist_rot_euro(rot)
         if self._pose_filter is not None:
             pose = self._pose_filter(pose)
             pos = self._pos_filter(pos)
@@ -117,6 +140,7 @@ class HandTracker:
             index=frame.index,
         )
         self.last = state
+        self._misses = 0
         return state
 
 

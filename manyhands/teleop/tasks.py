@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 ENV_IDS = {"relocate": "manyhands/Relocate-v0", "flip": "manyhands/FlipMug-v0", "door": "manyhands/OpenDoor-v0"}
 RELOCATE_OBJECTS = ("tomato_soup_can", "potted_meat_can", "mustard_bottle")
+# Box-shaped objects come at a random yaw, so the operator must turn the wrist
+# (a cylinder looks the same at every yaw).
+BOX_OBJECTS = ("potted_meat_can", "mustard_bottle")
 
 
 def env_id_and_kwargs(task: str, object_name: str | None = None) -> tuple[str, dict]:
@@ -13,6 +18,8 @@ def env_id_and_kwargs(task: str, object_name: str | None = None) -> tuple[str, d
     kwargs: dict = {}
     if task == "relocate":
         kwargs["object"] = object_name or RELOCATE_OBJECTS[0]
+        if kwargs["object"] in BOX_OBJECTS:
+            kwargs["object_yaw_range"] = math.pi
     elif object_name is not None:
         raise ValueError(f"--object applies to the relocate task only, not {task!r}")
     return ENV_IDS[task], kwargs

@@ -265,11 +265,19 @@ class TargetNoise:
     latency of a few control steps.
     """
 
+    # Defaults measured on the perception pipeline (ScriptedOperator + TeleopSession,
+    # 4 mm landmark noise): per-frame wrist orientation error ~4 deg std, position ~3 mm,
+    # finger angles ~0.1 rad, a few mm of bias.
     wrist_bias: float = 0.005  # m
-    wrist_jitter: float = 0.002  # m
-    wrist_rot_jitter: float = 0.02  # rad
-    pose_jitter: float = 0.03  # rad
+    wrist_jitter: float = 0.003  # m
+    wrist_rot_jitter: float = 0.07  # rad
+    pose_jitter: float = 0.1  # rad
     delay_steps: int = 2  # control steps of latency (camera + detector + fitting)
+
+    @classmethod
+    def mild(cls) -> TargetNoise:
+        """A gentler perturbation (1 deg orientation jitter): grasp-offset and latency robustness only."""
+        return cls(wrist_jitter=0.002, wrist_rot_jitter=0.02, pose_jitter=0.03)
 
     def sampler(self, rng: np.random.Generator):
         """A function HandTarget -> perturbed (and delayed) HandTarget for one episode."""
