@@ -52,7 +52,7 @@ def make_hand_video(path: Path, frames: int, still: int, size=(1280, 720), fps: 
 
 def run_video(episodes: int, hand_model: Path | None, workdir: Path) -> dict:
     """The loop on a 720p video through MediaPipe."""
-    from manyhands.perception.detector import HandDetector
+    from manyhands.perception.detector import make_detector
     from manyhands.perception.hand_model_file import fetch_hand_model
     from manyhands.perception.sources import open_source
     from manyhands.teleop.session import TeleopSession
@@ -64,7 +64,7 @@ def run_video(episodes: int, hand_model: Path | None, workdir: Path) -> dict:
     video = make_hand_video(workdir / "hand_720p.mp4", frames=80 + int(episodes * steps * 25) + 10, still=80)
     model = hand_model or fetch_hand_model(source="wheel",
                                            wheel=os.environ.get("MANYHANDS_MEDIAPIPE_WHEEL") or None)[0]
-    detector = HandDetector(model, hand="any")
+    detector = make_detector(model, hand="any")
     session = TeleopSession(env, open_source(f"video:{video}"), detector=detector, out_dir=workdir / "video",
                             sink=VideoSink(workdir / "view.mp4"), env_id="manyhands/Relocate-v0")
     session.calibrate()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -169,7 +171,7 @@ def test_tracker_follows_the_hand_and_holds_on_bad_frames(calibration):
         assert np.allclose(lost.pose, last.pose) and np.allclose(lost.wrist_pos, last.wrist_pos)
         confidences.append(lost.confidence)
     assert confidences[0] == pytest.approx(last.confidence)
-    assert all(b <= a for a, b in zip(confidences, confidences[1:])) and confidences[-1] < 0.05 * last.confidence
+    assert all(b <= a for a, b in itertools.pairwise(confidences)) and confidences[-1] < 0.05 * last.confidence
     nan = synthesize_frame(kp, camera, 2.4, rng, DetectorNoise.none())
     nan.world[3] = np.nan
     held = tracker.update(nan)

@@ -22,6 +22,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="first scene seed (and the scripted operator's)")
     p.add_argument("--hand-model", type=Path, help="a MediaPipe hand_landmarker.task (default: the cached one)")
     p.add_argument("--motion-scale", type=float, default=1.0)
+    p.add_argument("--operator-hand", choices=("any", "Right", "Left"), default="any",
+                   help="which of the operator's hands to follow (a left hand is mirrored)")
     p.set_defaults(func=_teleop)
 
     p = subparsers.add_parser("operator", help="the scripted operator collects demos through the teleop pipeline")
@@ -149,11 +151,12 @@ def _teleop(args: argparse.Namespace) -> int:
         source = ScriptedOperator(args.task, HandShape.random(args.seed), seed=args.seed)
         detector = None
     else:
-        from manyhands.perception.detector import HandDetector
+        from manyhands.perception.detector import make_detector
         from manyhands.perception.hand_model_file import resolve_hand_model
 
         source = open_source(args.source)
-        detector = None if source.kind == "landmarks" else HandDetector(resolve_hand_model(args.hand_model))
+        detector = None if source.kind == "landmarks" else make_detector(resolve_hand_model(args.hand_model),
+                                                                         args.operator_hand)
     sink = VideoSink(args.out / "view.mp4") if args.headless else OperatorWindow()
     config = SessionConfig(auto_start=args.headless, motion_scale=args.motion_scale)
     session = _calibrated_session(args, source, detector, sink, config)

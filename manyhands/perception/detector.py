@@ -255,3 +255,14 @@ def detect_video(
 
     with VideoFileSource(path, fps=fps) as source, HandDetector(model_path, **detector_kwargs) as detector:
         return [detector.detect(frame) for frame in source]
+
+
+def make_detector(model_path: str | Path | None, hand: str = "any") -> HandDetector:
+    """The teleoperation detector for ``hand`` ("any", "Right" or "Left").
+
+    Following "any" hand it looks for one hand only: while MediaPipe tracks a hand
+    it then skips the palm detector, which it otherwise runs every frame looking
+    for a second hand; that halves detection time (about 50 to 25 ms a frame here).
+    Following a given hand it looks for two, so a wrong-label hand cannot hide it.
+    """
+    return HandDetector(model_path, hand=hand, num_hands=1 if hand == "any" else 2)  # type: ignore[arg-type]

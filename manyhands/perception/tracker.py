@@ -16,7 +16,13 @@ from manyhands.hand.fitting import fit_pose
 from manyhands.hand.skeleton import WRIST
 from manyhands.perception.calibration import Calibration, frame_intrinsics
 from manyhands.perception.confidence import ShapeConsistency
-from manyhands.perception.filters import JumpGuard, LowPassFilter, OneEuroFilter, RotationLowPass, RotationOneEuro
+from manyhands.perception.filters import (
+    JumpGuard,
+    LowPassFilter,
+    OneEuroFilter,
+    RotationLowPass,
+    RotationOneEuro,
+)
 from manyhands.perception.types import HandState, LandmarkFrame
 from manyhands.perception.wrist_pose import translation_from_pixels, wrist_from_depth, wrist_from_pnp
 

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from manyhands.perception.detector import make_detector  # noqa: F401  (the console's detector)
 from manyhands.perception.types import LandmarkFrame
 from manyhands.teleop.tasks import ENV_IDS, RELOCATE_OBJECTS
 from manyhands.teleop.view import ViewStatus
@@ -30,19 +31,6 @@ from manyhands.web.source import BrowserCameraSource
 
 log = logging.getLogger(__name__)
 HANDS = ("any", "Right", "Left")  # which of the operator's hands the detector follows
-
-
-def make_detector(model_path: str | Path | None, hand: str = "any"):
-    """The console's MediaPipe detector for ``hand``.
-
-    Following "any" hand it looks for one hand only: while MediaPipe tracks a hand
-    it then skips the palm detector, which it otherwise runs every frame looking
-    for a second hand; that halves detection time (about 50 to 25 ms a frame here).
-    Following a given hand it looks for two, so a wrong-label hand cannot hide it.
-    """
-    from manyhands.perception.detector import HandDetector
-
-    return HandDetector(model_path, hand=hand, num_hands=1 if hand == "any" else 2)  # type: ignore[arg-type]
 
 
 @dataclass
