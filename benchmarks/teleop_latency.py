@@ -50,13 +50,27 @@ def make_hand_video(path: Path, frames: int, still: int, size=(1280, 720), fps: 
     return path
 
 
+class ComposeOnlySink:
+    """A headless "window": the view is composed (and timed) but neither shown nor encoded.
+
+    A video encoder's threads would compete for the two cores with the stages
+    being timed; showing a frame is the window's cost, which the budget excludes.
+    """
+
+    def show(self, image):
+        """Drop the frame; no keys."""
+        return None
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
 def run_video(episodes: int, hand_model: Path | None, workdir: Path) -> dict:
     """The loop on a 720p video through MediaPipe."""
     from manyhands.perception.detector import make_detector
     from manyhands.perception.hand_model_file import fetch_hand_model
     from manyhands.perception.sources import open_source
     from manyhands.teleop.session import TeleopSession
-    from manyhands.teleop.view import VideoSink
 
     env = gym.make("manyhands/Relocate-v0", object="tomato_soup_can", hand="customized",
                    hand_kwargs={"shape": HandShape()}, render_mode="rgb_array")
@@ -66,7 +80,7 @@ def run_video(episodes: int, hand_model: Path | None, workdir: Path) -> dict:
                                            wheel=os.environ.get("MANYHANDS_MEDIAPIPE_WHEEL") or None)[0]
     detector = make_detector(model, hand="any")
     session = TeleopSession(env, open_source(f"video:{video}"), detector=detector, out_dir=workdir / "video",
-                            sink=VideoSink(workdir / "view.mp4"), env_id="manyhands/Relocate-v0")
+                            sink=ComposeOnlySink(), env_id="manyhands/Relocate-v0")
     session.calibrate()
     for k in range(episodes):
         session.run_episode(seed=k)
