@@ -15,19 +15,7 @@ import time
 import numpy as np
 
 from manyhands.hand import HandShape, fit_pose, forward_kinematics, random_pose_sequence
-
-
-def _wrist_motion(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """A wrist turning about z and x while drifting, (n, 3) and (n, 3, 3)."""
-    t = np.linspace(0.0, 1.0, n)
-    yaw, roll = 0.8 * np.sin(2 * np.pi * t), 0.6 * t
-    cz, sz, cx, sx = np.cos(yaw), np.sin(yaw), np.cos(roll), np.sin(roll)
-    rz = np.zeros((n, 3, 3))
-    rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = cz, -sz, sz, cz, 1.0
-    rx = np.zeros((n, 3, 3))
-    rx[:, 0, 0], rx[:, 1, 1], rx[:, 1, 2], rx[:, 2, 1], rx[:, 2, 2] = 1.0, cx, -sx, sx, cx
-    pos = np.stack([0.1 * np.sin(2 * np.pi * t), 0.05 * t, 0.4 + 0.0 * t], axis=1)
-    return pos, rz @ rx
+from manyhands.hand.limits import wrist_motion
 
 
 def _stats(seconds: np.ndarray) -> dict:
@@ -46,7 +34,7 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     skeleton = HandShape.random(rng).rest_skeleton()
     pose = random_pose_sequence(rng, args.frames, n_keys=max(2, args.frames // 100), scale=0.8)
-    wrist_pos, wrist_rot = _wrist_motion(args.frames)
+    wrist_pos, wrist_rot = wrist_motion(args.frames)
     keypoints = forward_kinematics(skeleton, pose, wrist_pos, wrist_rot)
     keypoints = keypoints + rng.normal(0.0, args.noise, keypoints.shape)
     fit_pose(keypoints[:10], skeleton)  # warm up caches

@@ -35,23 +35,11 @@ from pathlib import Path
 import numpy as np
 
 from manyhands.hand import HandShape, forward_kinematics, random_pose_sequence
+from manyhands.hand.limits import wrist_motion
 from manyhands.hand.skeleton import LANDMARK_NAMES
 from manyhands.retarget import MODES, OnlineRetargeter
 
 FLOORS = {"allegro": {"median_ms": 0.5, "p99_ms": 2.0}}
-
-
-def wrist_motion(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """A wrist turning about z and x while drifting: positions (n, 3), rotations (n, 3, 3)."""
-    t = np.linspace(0.0, 1.0, n)
-    yaw, roll = 0.8 * np.sin(2 * np.pi * t), 0.6 * t
-    cz, sz, cx, sx = np.cos(yaw), np.sin(yaw), np.cos(roll), np.sin(roll)
-    rz = np.zeros((n, 3, 3))
-    rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = cz, -sz, sz, cz, 1.0
-    rx = np.zeros((n, 3, 3))
-    rx[:, 0, 0], rx[:, 1, 1], rx[:, 1, 2], rx[:, 2, 1], rx[:, 2, 2] = 1.0, cx, -sx, sx, cx
-    pos = np.stack([0.1 * np.sin(2 * np.pi * t), 0.05 * t, 0.4 + 0.0 * t], axis=1)
-    return pos, rz @ rx
 
 
 def landmark_stream(frames: int, seed: int = 0, noise: float = 0.0) -> np.ndarray:

@@ -59,7 +59,7 @@ class ComposeOnlySink:
 
     def show(self, image):
         """Drop the frame; no keys."""
-        return None
+        return
 
     def close(self) -> None:
         """Nothing to release."""

@@ -151,3 +151,16 @@ def random_pose_sequence(
     seg = np.minimum(t.astype(int), n_keys - 2)
     u = 0.5 - 0.5 * np.cos(np.pi * (t - seg))
     return keys[seg] * (1.0 - u)[:, None, None] + keys[seg + 1] * u[:, None, None]
+
+
+def wrist_motion(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A wrist turning about z and x while drifting: positions (n, 3), rotations (n, 3, 3)."""
+    t = np.linspace(0.0, 1.0, n)
+    yaw, roll = 0.8 * np.sin(2 * np.pi * t), 0.6 * t
+    cz, sz, cx, sx = np.cos(yaw), np.sin(yaw), np.cos(roll), np.sin(roll)
+    rz = np.zeros((n, 3, 3))
+    rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = cz, -sz, sz, cz, 1.0
+    rx = np.zeros((n, 3, 3))
+    rx[:, 0, 0], rx[:, 1, 1], rx[:, 1, 2], rx[:, 2, 1], rx[:, 2, 2] = 1.0, cx, -sx, sx, cx
+    pos = np.stack([0.1 * np.sin(2 * np.pi * t), 0.05 * t, 0.4 + 0.0 * t], axis=1)
+    return pos, rz @ rx
