@@ -1,11 +1,13 @@
 """Browser console speed on localhost: frames received, capture-to-simulation latency, operator page rate.
 
 Runs ``manyhands serve``'s :class:`~manyhands.web.server.WebConsole` with the real
-pipeline (MediaPipe, calibration, fitting, confidence PD, recorder) and headless
-Chromium whose fake camera plays a clip of the drawn open hand at 30 fps: the
-camera page streams it, the operator page shows the scene. After calibration
-it records episodes (pressing Start on the operator page whenever one ends) and
-measures, over ``--seconds`` of recording:
+pipeline (MediaPipe, calibration, fitting, confidence PD, recorder) and one headless
+Chromium, with nothing attached to it, whose fake camera plays a clip of the drawn
+open hand at 30 fps: one tab is the camera page, which streams it, the other the
+operator page, which shows the scene. (The tests drive the pages with Playwright;
+here it would cost the server's process the decoding of every websocket frame,
+which Playwright forwards to its client.) After calibration it records episodes
+(starting one whenever one ends) and measures, over ``--seconds`` of recording:
 
 * ``fps_received``: camera frames the server received per second;
 * ``capture_to_sim_ms``: from a frame's capture in the browser (the video frame's
@@ -13,7 +15,9 @@ measures, over ``--seconds`` of recording:
   use it, median and p95, split into ``capture_to_server`` (browser JPEG encoding
   and the socket), ``queued`` (waiting while the pipeline finishes the previous
   frame) and ``pipeline`` (decode, detection, fitting, control and simulation);
-* ``operator_updates_per_s``: states the operator page received per second.
+* ``operator_updates_per_s``: states the operator page received per second, and
+  ``operator_paints_per_s``: how often it drew them (with software WebGL, as here,
+  it draws at most 12 times a second).
 
 Floors (issue 7): fps_received >= 25, capture-to-sim p95 <= 60 ms.
 
@@ -45,51 +49,42 @@ def _percentiles(values: list[float]) -> dict[str, float]:
 
 def run(seconds: float, warmup: float, model: Path, work: Path, grab: str = "track") -> dict:
     """Run the measurement; returns the result dict."""
-    from playwright.sync_api import sync_playwright
-
     from manyhands.web.controller import ConsoleConfig, make_detector
-    from manyhands.web.fakecam import find_chromium, hand_clip, launch_chromium
+    from manyhands.web.fakecam import PlainChromium, find_chromium, hand_clip
     from manyhands.web.server import ServerOptions, WebConsole
 
-    chromium_path = find_chromium()
-    if chromium_path is None:
+    if find_chromium() is None:
         raise SystemExit("no Chromium: run scripts/install_chromium.sh")
     clip = hand_clip(work / "hand.y4m")
     web = WebConsole(work / "demos", ConsoleConfig(), ServerOptions(port=0),
                      detector_factory=lambda hand: make_detector(model, hand)).start_in_thread()
     latency = web.controller.sink.latency
-    try:
-        with sync_playwright() as playwright:
-            browser = launch_chromium(playwright, clip, chromium_path)
-            camera = browser.new_context(viewport={"width": 480, "height": 560}).new_page()
-            operator = browser.new_context(viewport={"width": 1100, "height": 640}).new_page()
-            camera.goto(web.url("camera") + ("&grab=video" if grab == "video" else ""))
-            operator.goto(web.url("operator"))
-            operator.wait_for_function("document.getElementById('mode').textContent === 'READY'", timeout=120_000)
 
-            def keep_recording() -> None:
-                """Press Start whenever an episode has ended (the horizon is 6.25 s)."""
-                if operator.evaluate("document.getElementById('mode').textContent") in ("READY", "SAVED"):
-                    operator.click("#start")
+    def keep_recording() -> None:
+        """Start an episode whenever one has ended (the horizon is 6.25 s), as the operator page's Start does."""
+        if web.mode in ("ready", "saved"):
+            web.controller.command("start")
 
+    def wait(until: float) -> None:
+        while time.monotonic() < until:
             keep_recording()
-            end = time.monotonic() + warmup
-            while time.monotonic() < end:
-                keep_recording()
+            time.sleep(0.2)
+
+    camera_url = web.url("camera") + ("&grab=video" if grab == "video" else "")
+    try:
+        with PlainChromium(clip, [camera_url, web.url("operator")], work / "profile"):
+            deadline = time.monotonic() + 120
+            while web.mode != "ready":  # calibrated on the clip's open hand
+                if time.monotonic() > deadline:
+                    raise SystemExit(f"the console did not calibrate: {web.stats()}")
                 time.sleep(0.2)
+            wait(time.monotonic() + warmup)
             for key in list(latency.samples):  # measure from here on
                 latency.samples[key].clear()
-            frames0, states0, t0 = web.stats()["frames"], operator.evaluate("window.operatorStats.states"), \
-                time.monotonic()
-            end = t0 + seconds
-            while time.monotonic() < end:
-                keep_recording()
-                time.sleep(0.2)
+            frames0, t0 = web.stats()["frames"], time.monotonic()
+            wait(t0 + seconds)
             stats = web.stats()
             elapsed = time.monotonic() - t0
-            states = operator.evaluate("window.operatorStats.states") - states0
-            camera_page = camera.evaluate("window.cameraStats")
-            browser.close()
     finally:
         web.stop_thread()
     rec = {k.split("/", 1)[1] if "/" in k else "total": list(v) for k, v in latency.samples.items()
@@ -101,10 +96,11 @@ def run(seconds: float, warmup: float, model: Path, work: Path, grab: str = "tra
         "fps_received": fps,
         "capture_to_sim_ms": total,
         "capture_to_sim_parts_ms": {k: _percentiles(v) for k, v in rec.items() if k != "total"},
-        "operator_updates_per_s": states / elapsed,
+        "operator_updates_per_s": stats["operator_fps"],
+        "operator_paints_per_s": stats["operator_paint_fps"],
         "stages_ms": stats["stages_ms"],
         "source": stats["source"],
-        "camera_page": {k: camera_page.get(k) for k in ("grab", "sent", "acked", "skipped", "rttMs")},
+        "camera_page": {**stats["camera_page"], "rtt_ms": stats["camera_rtt_ms"]},
         "episodes": len(stats["episodes"]),
         "floors": {"fps_received": FLOOR_FPS, "capture_to_sim_p95_ms": FLOOR_P95_MS},
         "passed": {"fps_received": fps >= FLOOR_FPS, "capture_to_sim_p95_ms": total["p95_ms"] <= FLOOR_P95_MS},

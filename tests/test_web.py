@@ -25,7 +25,7 @@ from manyhands.data.recording import read_episode
 from manyhands.perception.drawn_hand import draw_open_hand, open_hand_landmarks
 from manyhands.perception.types import CameraFrame, LandmarkFrame
 from manyhands.web.controller import ConsoleConfig, make_detector
-from manyhands.web.fakecam import find_chromium, hand_clip, launch_chromium, shrink_png
+from manyhands.web.fakecam import PlainChromium, find_chromium, hand_clip, launch_chromium, shrink_png
 from manyhands.web.protocol import (
     FRAME_HEADER,
     MAX_FRAME_BYTES,
@@ -228,7 +228,7 @@ def test_an_unknown_command_from_the_operator_page_is_dropped(console: WebConsol
             assert scene["type"] == "scene" and scene["geoms"]
             await ws.send_str('{"type": "command", "command": "explode"}')
             await ws.send_str('{"type": "configure", "task": "juggle"}')
-            await ws.send_str('{"type": "stats", "fps": 12}')
+            await ws.send_str('{"type": "stats", "fps": 12, "paint_fps": 7}')
             await asyncio.sleep(0.3)
             second = await http.ws_connect(url)
             assert (await second.receive_json())["type"] == "busy"
@@ -236,7 +236,8 @@ def test_an_unknown_command_from_the_operator_page_is_dropped(console: WebConsol
 
     asyncio.run(scenario())
     stats = console.stats()
-    assert stats["bad_messages"] == 2 and stats["operator_fps"] == 12 and console.controller.alive
+    assert stats["bad_messages"] == 2 and stats["operator_fps"] == 12 and stats["operator_paint_fps"] == 7
+    assert console.controller.alive
 
 
 def test_the_operator_page_switches_the_task_even_while_calibrating(console: WebConsole) -> None:
@@ -413,3 +414,20 @@ def test_end_to_end_in_chromium(tmp_path: Path, hand_model: Path) -> None:
         for name in ("operator.png", "camera.png"):
             shrink_png(shots / name)
     shutil.rmtree(tmp_path / "demos", ignore_errors=True)
+
+
+@pytest.mark.browser
+@browser
+def test_a_plain_browser_streams_and_draws_in_two_windows(tmp_path: Path, hand_model: Path) -> None:
+    """The benchmark's browser (no automation attached): both pages run in windows of their own."""
+    clip = hand_clip(tmp_path / "hand.y4m", frames=30)
+    web = WebConsole(tmp_path / "demos", ConsoleConfig(), ServerOptions(port=0),
+                     detector_factory=lambda hand: make_detector(hand_model, hand)).start_in_thread()
+    try:
+        with PlainChromium(clip, [web.url("camera"), web.url("operator")], tmp_path / "profile", CHROMIUM) as browser:
+            # A page in a background tab would be throttled to about 1 frame a second.
+            assert _wait(lambda: web.stats()["camera_fps"] > 20 and web.stats()["operator_paint_fps"] > 5, 60)
+            assert web.stats()["camera_page"]["sent"] > 20
+        assert browser.process.poll() is not None  # stopped on leaving the block
+    finally:
+        web.stop_thread()

@@ -141,7 +141,7 @@ class OperatorWindow:
 
     def show(self, image: np.ndarray) -> str | None:
         """Show a frame; returns the command of a pressed key (see ``KEYS``), if any."""
-        self._cv2.imshow(self.title, image[:, :, ::-1])
+        self._cv2.imshow(self.title, self._cv2.cvtColor(image, self._cv2.COLOR_RGB2BGR))
         key = self._cv2.waitKey(1) & 0xFF
         return KEYS.get(chr(key)) if key != 255 else None
 

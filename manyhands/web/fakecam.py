@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import asyncio
+import subprocess
+import time
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Self
 
 import numpy as np
 
@@ -60,6 +64,71 @@ def launch_chromium(playwright, clip: str | Path, executable: str | None = None)
         raise FileNotFoundError("no Chromium found: run scripts/install_chromium.sh")
     return playwright.chromium.launch(executable_path=executable, headless=True,
                                       args=[*CHROMIUM_FLAGS, f"--use-file-for-fake-video-capture={clip}"])
+
+
+async def _open_windows(endpoint: str, urls: list[str], window: tuple[int, int], timeout: float) -> None:
+    """Open each URL in a window of its own (a background tab would be throttled) over the DevTools protocol."""
+    import aiohttp
+
+    async with aiohttp.ClientSession() as http, http.ws_connect(endpoint, timeout=timeout) as ws:
+        for i, url in enumerate(urls, start=1):
+            await ws.send_json({"id": i, "method": "Target.createTarget",
+                                "params": {"url": url, "newWindow": True, "width": window[0], "height": window[1]}})
+            while True:
+                reply = await asyncio.wait_for(ws.receive_json(), timeout)
+                if reply.get("id") == i:
+                    break
+            if "error" in reply:
+                raise RuntimeError(f"Chromium did not open {url}: {reply['error']}")
+
+
+class PlainChromium:
+    """A headless Chromium process with one tab per URL and no automation attached (for the benchmark).
+
+    Headless Chromium opens one page from its command line; the others are opened,
+    each in a window of its own, by one DevTools command, and the connection is
+    closed. With nothing driving the pages, nothing but the browser and the server
+    shares the machine (Playwright, for one, forwards every websocket frame to its client).
+    """
+
+    def __init__(self, clip: str | Path, urls: list[str], profile: str | Path, executable: str | None = None,
+                 window: tuple[int, int] = (1100, 640), timeout: float = 20.0) -> None:
+        executable = executable or find_chromium()
+        if executable is None:
+            raise FileNotFoundError("no Chromium found: run scripts/install_chromium.sh")
+        profile = Path(profile)
+        profile.mkdir(parents=True, exist_ok=True)
+        active = profile / "DevToolsActivePort"
+        active.unlink(missing_ok=True)
+        self.process = subprocess.Popen(
+            [executable, *CHROMIUM_FLAGS, f"--use-file-for-fake-video-capture={clip}", f"--user-data-dir={profile}",
+             "--remote-debugging-port=0", f"--window-size={window[0]},{window[1]}", urls[0]],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + timeout
+        while not (active.exists() and active.read_text().strip()):
+            if time.monotonic() > deadline or self.process.poll() is not None:
+                self.close()
+                raise RuntimeError("Chromium did not start its DevTools endpoint")
+            time.sleep(0.05)
+        port, path = active.read_text().split()[:2]
+        if urls[1:]:
+            asyncio.run(_open_windows(f"ws://127.0.0.1:{port}{path}", urls[1:], window, timeout))
+
+    def close(self) -> None:
+        """Stop the browser."""
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(10)
+            except subprocess.TimeoutExpired:  # a browser that will not stop is killed
+                self.process.kill()
+                self.process.wait(10)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
 
 
 def hand_clip(path: str | Path, frames: int = 60, fps: int = 30, sway_px: float = 6.0) -> Path:

@@ -66,8 +66,10 @@ class Hub:
         self.arrivals: deque[float] = deque(maxlen=120)
         self.counts = {"frames": 0, "bad_messages": 0, "rate_dropped": 0, "busy_refused": 0, "token_refused": 0,
                        "camera_connects": 0}
-        self.operator_fps = 0.0
+        self.operator_fps = 0.0  # states the operator page received per second (it reports it)
+        self.operator_paint_fps = 0.0  # and how often it drew them
         self.camera_rtt_ms: float | None = None
+        self.camera_page: dict[str, Any] = {}  # the camera page's own counters (frames sent, skipped)
         self.error: str | None = None
         self._tokens, self._last_refill = 0.0, time.monotonic()
 
@@ -252,6 +254,12 @@ class WebConsole:
     async def _stats(self, request: web.Request) -> web.Response:
         return web.json_response(self.stats())
 
+    @property
+    def mode(self) -> str:
+        """The session's mode now (calibrating, ready, recording, saved, discarded), cheaply."""
+        session = self.controller.session
+        return session._status.mode if session is not None else "starting"
+
     def stats(self) -> dict[str, Any]:
         """Counters, rates and latencies so far."""
         hub, controller = self.hub, self.controller
@@ -262,12 +270,14 @@ class WebConsole:
             "operator_connected": hub.operator is not None,
             "camera_fps": hub.camera_fps(),
             "operator_fps": hub.operator_fps,
+            "operator_paint_fps": hub.operator_paint_fps,
             "camera_rtt_ms": hub.camera_rtt_ms,
+            "camera_page": hub.camera_page,
             "source": controller.source.stats.__dict__,
             "published": controller.sink.published,
             "capture_to_sim_ms": controller.sink.latency.summary(),
             "stages_ms": session.timer.summary() if session is not None else {},
-            "mode": session._status.mode if session is not None else "starting",
+            "mode": self.mode,
             "calibrated": controller.calibration is not None,
             "config": controller.config.to_dict(),
             "episodes": controller.results,
@@ -278,7 +288,8 @@ class WebConsole:
     async def _ws_camera(self, request: web.Request) -> web.WebSocketResponse:
         hub = self.hub
         # Oversized frames are dropped by our own check below; aiohttp's limit is only a backstop.
-        ws = web.WebSocketResponse(max_msg_size=4 * MAX_FRAME_BYTES, heartbeat=10.0)
+        # No permessage-deflate: JPEGs do not compress, and deflating 30 of them a second costs both ends CPU.
+        ws = web.WebSocketResponse(max_msg_size=4 * MAX_FRAME_BYTES, heartbeat=10.0, compress=False)
         await ws.prepare(request)
         if hub.camera is not None:
             hub.counts["busy_refused"] += 1
@@ -309,6 +320,8 @@ class WebConsole:
                                                 "server": time.time() * 1000.0})
                         elif message["type"] == "rtt" and isinstance(message.get("ms"), (int, float)):
                             hub.camera_rtt_ms = float(message["ms"])
+                            hub.camera_page = {k: message[k] for k in ("sent", "skipped", "grab")
+                                               if isinstance(message.get(k), (int, float, str))}
                 except BadMessage as exc:
                     hub.counts["bad_messages"] += 1
                     log.warning("dropped a camera message: %s", exc)
@@ -320,7 +333,7 @@ class WebConsole:
 
     async def _ws_operator(self, request: web.Request) -> web.WebSocketResponse:
         hub = self.hub
-        ws = web.WebSocketResponse(max_msg_size=64 * 1024, heartbeat=10.0)
+        ws = web.WebSocketResponse(max_msg_size=64 * 1024, heartbeat=10.0, compress=False)
         await ws.prepare(request)
         if hub.operator is not None:
             hub.counts["busy_refused"] += 1
@@ -352,6 +365,8 @@ class WebConsole:
                                                     hand=str(message.get("hand", "any"))))
         elif kind == "stats" and isinstance(message.get("fps"), (int, float)):
             self.hub.operator_fps = float(message["fps"])
+            if isinstance(message.get("paint_fps"), (int, float)):
+                self.hub.operator_paint_fps = float(message["paint_fps"])
         else:
             raise BadMessage(f"unknown operator message type {kind!r}")
 

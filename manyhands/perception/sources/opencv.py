@@ -32,6 +32,12 @@ def _cv2() -> Any:
     return import_optional("cv2", "opencv-python")
 
 
+def _bgr_to_rgb(bgr: np.ndarray) -> np.ndarray:
+    """OpenCV's BGR frame as RGB (cvtColor: several times faster than a reversed-axis copy)."""
+    cv2 = _cv2()
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if bgr.ndim == 3 and bgr.shape[2] == 3 else bgr[..., ::-1].copy()
+
+
 def _as_intrinsics(intrinsics: np.ndarray | None) -> np.ndarray | None:
     if intrinsics is None:
         return None
@@ -106,7 +112,7 @@ class WebcamSource(FrameSource):
             if ok and bgr is not None:
                 frame = CameraFrame(
                     timestamp=time.monotonic() - self._t0,
-                    rgb=np.ascontiguousarray(bgr[..., ::-1]),
+                    rgb=_bgr_to_rgb(bgr),
                     intrinsics=self._intrinsics,
                     index=self._count,
                 )
@@ -169,7 +175,7 @@ class VideoFileSource(FrameSource):
         assert self._fps is not None
         frame = CameraFrame(
             timestamp=self._count / self._fps,
-            rgb=np.ascontiguousarray(bgr[..., ::-1]),
+            rgb=_bgr_to_rgb(bgr),
             intrinsics=self._intrinsics,
             index=self._count,
         )

@@ -189,7 +189,7 @@ setInterval(() => {
   $("fps").textContent = sendTimes.length.toFixed(1);
   $("rtt").textContent = stats.rttMs === null ? "-" : stats.rttMs.toFixed(0);
   $("latency").textContent = stats.latencyMs === null || stats.latencyMs === undefined ? "-" : stats.latencyMs.toFixed(0);
-  if (ws && ws.readyState === WebSocket.OPEN && stats.rttMs !== null) ws.send(JSON.stringify({ type: "rtt", ms: stats.rttMs }));
+  if (ws && ws.readyState === WebSocket.OPEN && stats.rttMs !== null) ws.send(JSON.stringify({ type: "rtt", ms: stats.rttMs, sent: stats.sent, skipped: stats.skipped, grab: stats.grab }));
   ping();
 }, 1000);
 

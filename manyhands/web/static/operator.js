@@ -5,7 +5,7 @@ import { OrbitControls } from "/static/vendor/three/OrbitControls.js";
 
 const $ = (id) => document.getElementById(id);
 const KEYS = { s: "start", w: "save", d: "discard", r: "reset", c: "recalibrate" };
-const stats = { states: 0, images: 0, geoms: 0, fps: 0, webgl: false, lastState: null, scenes: 0, renders: 0 };
+const stats = { states: 0, images: 0, geoms: 0, fps: 0, webgl: false, lastState: null, scenes: 0, renders: 0, paints: 0, paintFps: 0 };
 window.operatorStats = stats; // read by the tests
 
 // ------------------------------------------------------------------ the 3D scene
@@ -17,10 +17,15 @@ function softwareGL() {
   const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
   return !gl || /swiftshader|llvmpipe|software/i.test(info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : "");
 }
+// Drawn on the CPU (no GPU: software WebGL and compositing), the page repaints at most PAINT_FPS_CPU
+// times a second, the 3D view at half resolution with cheaper shading: the pipeline keeps the CPU it
+// needs. Every state is still received and counted; only the newest is drawn.
+const PAINT_FPS_CPU = 12;
+let cheap = false;
 try {
-  const cheap = softwareGL();
-  renderer = new THREE.WebGLRenderer({ antialias: !cheap, preserveDrawingBuffer: true });
-  renderer.setPixelRatio(cheap ? 1 : Math.min(window.devicePixelRatio, 2));
+  cheap = softwareGL();
+  renderer = new THREE.WebGLRenderer({ antialias: !cheap });
+  renderer.setPixelRatio(cheap ? 0.5 : Math.min(window.devicePixelRatio, 2));
   stats.softwareGL = cheap;
   holder.prepend(renderer.domElement);
   stats.webgl = true;
@@ -52,15 +57,16 @@ window.addEventListener("resize", resize);
 
 function geometry(g, meshes) {
   const s = g.size;
+  const detail = cheap ? 2 : 1; // fewer triangles when the CPU draws them
   let geo;
   // three's capsules and cylinders run along y; MuJoCo's along z: turn them.
   const alongZ = (x) => x.rotateX(Math.PI / 2);
   switch (g.type) {
     case "plane": geo = new THREE.PlaneGeometry(2 * (s[0] || 2), 2 * (s[1] || 2)); break;
-    case "sphere": geo = new THREE.SphereGeometry(s[0], 24, 16); break;
-    case "ellipsoid": geo = new THREE.SphereGeometry(1, 24, 16).scale(s[0], s[1], s[2]); break;
-    case "capsule": geo = alongZ(new THREE.CapsuleGeometry(s[0], 2 * s[1], 6, 16)); break;
-    case "cylinder": geo = alongZ(new THREE.CylinderGeometry(s[0], s[0], 2 * s[1], 32)); break;
+    case "sphere": geo = new THREE.SphereGeometry(s[0], 24 / detail, 16 / detail); break;
+    case "ellipsoid": geo = new THREE.SphereGeometry(1, 24 / detail, 16 / detail).scale(s[0], s[1], s[2]); break;
+    case "capsule": geo = alongZ(new THREE.CapsuleGeometry(s[0], 2 * s[1], 6 / detail, 16 / detail)); break;
+    case "cylinder": geo = alongZ(new THREE.CylinderGeometry(s[0], s[0], 2 * s[1], 32 / detail)); break;
     case "box": geo = new THREE.BoxGeometry(2 * s[0], 2 * s[1], 2 * s[2]); break;
     case "mesh": {
       const m = meshes[String(g.mesh)];
@@ -88,10 +94,12 @@ function buildScene(msg) {
     const geo = geometry(g, msg.meshes);
     if (!geo) continue;
     const [r, gr, b, a] = g.rgba;
-    const material = new THREE.MeshStandardMaterial({
-      color: new THREE.Color(r, gr, b), transparent: a < 1, opacity: a, roughness: 0.65, metalness: 0.05,
+    const look = {
+      color: new THREE.Color(r, gr, b), transparent: a < 1, opacity: a,
       side: g.type === "plane" ? THREE.DoubleSide : THREE.FrontSide,
-    });
+    };
+    const material = cheap ? new THREE.MeshLambertMaterial(look)
+      : new THREE.MeshStandardMaterial({ ...look, roughness: 0.65, metalness: 0.05 });
     const mesh = new THREE.Mesh(geo, material);
     mesh.position.set(...g.pos);
     mesh.quaternion.set(g.quat[1], g.quat[2], g.quat[3], g.quat[0]);
@@ -117,13 +125,40 @@ function applyPoses(poses) {
   needsRender = true;
 }
 
-function animate() {
+let latest = null; // the newest state not drawn yet
+let latestImage = null; // the newest camera JPEG not drawn yet, with its state
+let lastPaint = -Infinity;
+function animate(now) {
+  if (!cheap || now - lastPaint >= 1000 / PAINT_FPS_CPU - 2) paint(now);
+  requestAnimationFrame(animate);
+}
+
+function paint(now) {
+  const before = lastPaint;
+  paintOnce(now);
+  if (lastPaint !== before) stats.paints += 1;
+}
+
+function paintOnce(now) {
+  if (latest) {
+    const st = latest;
+    latest = null;
+    applyPoses(st.poses);
+    showState(st);
+    showCamera(st.camera_connected, st.camera_fps);
+    lastPaint = now;
+  }
+  if (latestImage) {
+    drawImage(latestImage.buffer, latestImage.state);
+    latestImage = null;
+    lastPaint = now;
+  }
   if (renderer && needsRender && bodies.length) {
     renderer.render(scene, camera);
     stats.renders += 1;
     needsRender = false;
+    lastPaint = now;
   }
-  requestAnimationFrame(animate);
 }
 
 // ------------------------------------------------------------------ the camera image
@@ -133,6 +168,7 @@ let pendingImageFor = null; // the state whose JPEG comes next
 
 async function drawImage(buffer, state) {
   const bitmap = await createImageBitmap(new Blob([buffer], { type: "image/jpeg" }));
+  stats.images += 1;
   if (cam.width !== bitmap.width || cam.height !== bitmap.height) { cam.width = bitmap.width; cam.height = bitmap.height; }
   cctx.drawImage(bitmap, 0, 0);
   bitmap.close();
@@ -156,28 +192,42 @@ async function drawImage(buffer, state) {
 }
 
 // ------------------------------------------------------------------ the state panel
-function bar(id, value) { $(id).firstElementChild.style.width = `${Math.round(100 * Math.min(Math.max(value, 0), 1))}%`; }
+// The panel writes only what changed: every write costs a relayout and a repaint.
+const shown = new Map();
+function changed(key, value) {
+  if (shown.get(key) === value) return false;
+  shown.set(key, value);
+  return true;
+}
+function setText(id, text) { if (changed(id, text)) $(id).textContent = text; }
+function setDisabled(id, disabled) { if (changed(`${id}.disabled`, disabled)) $(id).disabled = disabled; }
+function bar(id, value) {
+  const width = `${Math.round(100 * Math.min(Math.max(value, 0), 1))}%`;
+  if (changed(id, width)) $(id).firstElementChild.style.width = width;
+}
 
 function showState(st) {
   const s = st.status;
-  const mode = $("mode");
-  mode.textContent = s.mode.toUpperCase();
-  mode.style.color = { recording: "var(--red)", ready: "var(--green)", saved: "var(--green)", calibrating: "var(--yellow)" }[s.mode] || "";
+  if (changed("mode", s.mode)) {
+    const mode = $("mode");
+    mode.textContent = s.mode.toUpperCase();
+    mode.style.color = { recording: "var(--red)", ready: "var(--green)", saved: "var(--green)", calibrating: "var(--yellow)" }[s.mode] || "";
+  }
   // A session started with the operator's calibration shows it as done.
   const calibration = st.calibrated && s.mode !== "calibrating" ? 1 : s.calibration_progress;
   bar("calbar", calibration);
-  $("cal").textContent = calibration.toFixed(2);
+  setText("cal", calibration.toFixed(2));
   bar("confbar", s.confidence);
-  $("conf").textContent = s.confidence.toFixed(2);
+  setText("conf", s.confidence.toFixed(2));
   bar("timebar", st.horizon_s ? s.elapsed / st.horizon_s : 0);
-  $("time").textContent = `${s.elapsed.toFixed(1)} s`;
-  $("stage").textContent = s.stage || "-";
-  $("demos").textContent = st.demos;
-  $("episodes").textContent = st.episodes_saved;
+  setText("time", `${s.elapsed.toFixed(1)} s`);
+  setText("stage", s.stage || "-");
+  setText("demos", String(st.demos));
+  setText("episodes", String(st.episodes_saved));
   const last = st.last_episode;
-  $("last").textContent = last ? `(last: ${last.success ? "success" : "no success"}, ${last.steps} steps${last.path ? "" : ", discarded"})` : "";
+  setText("last", last ? `(last: ${last.success ? "success" : "no success"}, ${last.steps} steps${last.path ? "" : ", discarded"})` : "");
   const c = st.config;
-  $("task").textContent = `${s.task}  ${c.task === "relocate" ? c.object : ""}  (${c.hand} hand)`;
+  setText("task", `${s.task}  ${c.task === "relocate" ? c.object : ""}  (${c.hand} hand)`);
   let hint = "";
   if (!st.camera_connected) hint = s.mode === "recording"
     ? "Camera disconnected: the hand holds still and the episode is paused. Reconnect the camera to go on, or Save / Discard it."
@@ -185,20 +235,23 @@ function showState(st) {
   else if (s.mode === "calibrating") hint = `Hold your hand flat and still, facing the camera. ${s.calibration_hint || ""}`;
   else if (s.mode === "recording" && !s.tracking) hint = "Hand lost: the robot holds still.";
   else if (s.mode === "ready" || s.mode === "saved") hint = "Press Start (s) to record an episode.";
-  $("hint").textContent = hint;
+  setText("hint", hint);
   const recording = s.mode === "recording";
   const idle = s.mode === "ready" || s.mode === "saved";
-  $("start").disabled = !idle;
-  $("save").disabled = $("discard").disabled = $("reset").disabled = !recording;
-  $("recalibrate").disabled = !idle;
-  for (const id of ["seltask", "selobject", "selhand", "apply"]) $(id).disabled = recording;
+  setDisabled("start", !idle);
+  for (const id of ["save", "discard", "reset"]) setDisabled(id, !recording);
+  setDisabled("recalibrate", !idle);
+  for (const id of ["seltask", "selhand", "apply"]) setDisabled(id, recording);
+  setDisabled("selobject", recording || $("seltask").value !== "relocate");
 }
 
-function showCamera(connected, fps) {
-  const el = $("cam");
-  el.textContent = connected ? `camera: ${fps.toFixed(0)} fps` : "camera: none";
-  el.className = "pill " + (connected ? "ok" : "bad");
+function setPill(id, text, ok) {
+  setText(id, text);
+  const kind = "pill " + (ok ? "ok" : "bad");
+  if (changed(`${id}.class`, kind)) $(id).className = kind;
 }
+
+function showCamera(connected, fps) { setPill("cam", connected ? `camera: ${fps.toFixed(0)} fps` : "camera: none", connected); }
 
 // ------------------------------------------------------------------ the socket
 let ws = null;
@@ -210,14 +263,15 @@ function connect() {
   ws = new WebSocket(`${scheme}://${location.host}/ws/operator${location.search}`);
   ws.binaryType = "arraybuffer";
   let busy = false;
-  ws.onopen = () => { $("link").textContent = "connected"; $("link").className = "pill ok"; };
+  ws.onopen = () => setPill("link", "connected", true);
   ws.onclose = () => {
-    if (!busy) { $("link").textContent = "disconnected"; $("link").className = "pill bad"; }
+    if (!busy) setPill("link", "disconnected", false);
     setTimeout(connect, busy ? 5000 : 1000);
   };
   ws.onmessage = (event) => {
     if (typeof event.data !== "string") {
-      if (pendingImageFor) { stats.images += 1; drawImage(event.data, pendingImageFor); pendingImageFor = null; }
+      if (pendingImageFor) latestImage = { buffer: event.data, state: pendingImageFor };
+      pendingImageFor = null;
       return;
     }
     const msg = JSON.parse(event.data);
@@ -227,22 +281,23 @@ function connect() {
       stats.states += 1;
       stats.lastState = msg;
       stateTimes.push(performance.now());
-      applyPoses(msg.poses);
-      showState(msg);
-      showCamera(msg.camera_connected, msg.camera_fps);
+      latest = msg; // drawn at the next paint
       pendingImageFor = msg.has_image ? msg : null;
     } else if (msg.type === "busy") {
-      busy = true; $("link").textContent = "busy"; $("link").className = "pill bad"; $("hint").textContent = msg.message;
-    } else if (msg.type === "error") $("hint").textContent = `The pipeline stopped: ${msg.message}`;
+      busy = true; setPill("link", "busy", false); setText("hint", msg.message);
+    } else if (msg.type === "error") setText("hint", `The pipeline stopped: ${msg.message}`);
   };
 }
 
+let paintsBefore = 0;
 setInterval(() => {
   const now = performance.now();
   while (stateTimes.length && now - stateTimes[0] > 1000) stateTimes.shift();
   stats.fps = stateTimes.length;
-  $("rates").textContent = `view ${stats.fps} updates/s`;
-  send({ type: "stats", fps: stats.fps });
+  stats.paintFps = stats.paints - paintsBefore;
+  paintsBefore = stats.paints;
+  setText("rates", `view ${stats.fps} updates/s, ${stats.paintFps} drawn`);
+  send({ type: "stats", fps: stats.fps, paint_fps: stats.paintFps });
 }, 1000);
 
 // ------------------------------------------------------------------ buttons and keys
@@ -254,12 +309,12 @@ document.addEventListener("keydown", (e) => {
   const command = KEYS[e.key.toLowerCase()];
   if (command && !$(command).disabled) send({ type: "command", command });
 });
-$("seltask").onchange = () => { $("selobject").disabled = $("seltask").value !== "relocate"; };
+$("seltask").onchange = () => setDisabled("selobject", $("seltask").value !== "relocate");
 $("apply").onclick = () => send({
   type: "configure", task: $("seltask").value, hand: $("selhand").value,
   object: $("seltask").value === "relocate" ? $("selobject").value : null,
 });
 
 resize();
-animate();
+requestAnimationFrame(animate);
 connect();
