@@ -70,7 +70,8 @@ async def _open_windows(endpoint: str, urls: list[str], window: tuple[int, int],
     """Open each URL in a window of its own (a background tab would be throttled) over the DevTools protocol."""
     import aiohttp
 
-    async with aiohttp.ClientSession() as http, http.ws_connect(endpoint, timeout=timeout) as ws:
+    async with aiohttp.ClientSession(timeout=aiohttp.ClientTimeout(total=None, connect=timeout)) as http, \
+            http.ws_connect(endpoint) as ws:
         for i, url in enumerate(urls, start=1):
             await ws.send_json({"id": i, "method": "Target.createTarget",
                                 "params": {"url": url, "newWindow": True, "width": window[0], "height": window[1]}})
