@@ -10,7 +10,9 @@ Two runs of the real live loop (:class:`manyhands.teleop.session.TeleopSession`)
   detector), for the stages after detection on real task motion.
 
 Stages: detection, fitting (pose fit + wrist pose + confidence), control_sim (the
-control steps of one 40 ms frame), view; ``pipeline`` = all but camera and view.
+control steps of one 40 ms frame, with the recorder), view (composed with the
+env's default "fast" render quality); ``after_detection`` = fitting + control_sim
+of each frame; ``pipeline`` = all but camera and view.
 Floors (issue 4): pipeline p95 <= 30 ms; stages after detection <= 5 ms; peak
 memory <= 1.5 GB.
 
@@ -117,12 +119,12 @@ def main() -> None:
         video = run_video(args.episodes, args.hand_model, workdir)
         operator = run_operator(args.episodes, workdir)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    after_detection = {k: video[k]["p95_ms"] for k in ("fitting", "control_sim") if k in video}
     report = {
         "video_720p": video,
         "scripted_operator": operator,
         "pipeline_p95_ms": video["pipeline"]["p95_ms"],
-        "after_detection_p95_ms": sum(after_detection.values()),
+        # Per frame, fitting + control + simulation, on both runs; the larger p95 counts.
+        "after_detection_p95_ms": max(video["after_detection"]["p95_ms"], operator["after_detection"]["p95_ms"]),
         "peak_memory_mb": round(peak_mb, 1),
         "floors": {"pipeline_p95_ms": 30.0, "after_detection_p95_ms": 5.0, "peak_memory_mb": 1536.0},
     }

@@ -311,3 +311,39 @@ def test_a_reused_buffer_is_copied_per_step(tmp_path):
         writer.append(row)
     episode = read_episode(writer.close(True))
     assert np.array_equal(episode["state"][:, 0], np.arange(70))
+
+
+def test_a_full_buffer_is_written_one_dataset_per_append(tmp_path: Path) -> None:
+    """The write of a full buffer is spread over the next appends; flush writes the rest."""
+    from manyhands.data.hdf5 import RowAppender
+
+    with h5py.File(tmp_path / "rows.h5", "w") as f:
+        rows = RowAppender(f.create_group("g"), chunk=4)
+        lengths = []
+        for i in range(7):
+            rows.append({"a": float(i), "b": np.full(3, i), "c": i % 2 == 0})
+            lengths.append([f["g"][name].shape[0] for name in ("a", "b", "c")])
+        assert lengths[3] == [0, 0, 0]  # the 4th row filled the buffer: queued, not written
+        assert lengths[4:] == [[4, 0, 0], [4, 4, 0], [4, 4, 4]]
+        rows.flush()
+        assert [f["g"][name].shape[0] for name in ("a", "b", "c")] == [7, 7, 7]
+        np.testing.assert_array_equal(f["g"]["a"][()], np.arange(7.0))
+
+
+def test_a_partial_file_cut_mid_write_reads_as_its_complete_rows(tmp_path: Path) -> None:
+    """A crash between two datasets' writes: the salvaged episode keeps only the rows every field has."""
+    model, data, spec = _state_setup()
+    path = tmp_path / "ep.h5"
+    writer = EpisodeWriter(path, _metadata(), chunk=8)
+    for t in range(11):  # rows 1-8 are queued at the 8th; the 9th-11th write three fields
+        writer.append(_step(t, model, data, spec))
+    writer._file.close()  # the process dies: no flush
+    salvaged = read_episode(tmp_path / "ep.partial.h5", allow_partial=True)
+    assert len(salvaged) == 0 and all(len(v) == 0 for v in salvaged.steps.values())
+    writer = EpisodeWriter(path, _metadata(), overwrite=True, chunk=8)
+    for t in range(11):
+        writer.append(_step(t, model, data, spec))
+    writer.flush()  # what the live loop does when the camera goes away
+    writer._file.close()
+    salvaged = read_episode(tmp_path / "ep.partial.h5", allow_partial=True)
+    assert len(salvaged) == 11 and all(len(v) == 11 for v in salvaged.steps.values())

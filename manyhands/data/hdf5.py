@@ -20,8 +20,8 @@ import numpy as np
 
 PARTIAL_SUFFIX = ".partial.h5"
 # Rows per HDF5 chunk; also how many rows are buffered in memory between writes,
-# so an append costs a dict insert and a crash loses at most this many rows of
-# the (already unfinished) partial file.
+# so an append costs a dict insert and a crash loses at most about this many rows
+# of the (already unfinished) partial file.
 DEFAULT_CHUNK = 64
 # Fast, standard compression (readable by any HDF5 tool), and a checksum per chunk
 # so flipped bits on disk are an error when read, never silently wrong numbers.
@@ -76,6 +76,9 @@ class RowAppender:
 
     Every later row must carry the same names with the same shapes; values are
     cast to the dtype of the first row (python floats are float64, ints int64).
+    A full buffer is written one dataset per later ``append`` (a dozen datasets at
+    once take 4-6 ms, a live loop's whole budget for one frame); ``flush`` writes
+    everything. Until then the datasets may differ in length by up to one buffer.
     """
 
     def __init__(self, group: h5py.Group, chunk: int = DEFAULT_CHUNK) -> None:
@@ -83,6 +86,7 @@ class RowAppender:
         self.chunk = max(1, int(chunk))
         self.specs: dict[str, tuple[tuple[int, ...], np.dtype]] = {}
         self._buffer: dict[str, list[np.ndarray]] = {}
+        self._staged: list[tuple[str, np.ndarray]] = []  # full buffers waiting for their turn to be written
         self.n_rows = 0  # rows appended (written or buffered)
 
     def declare(self, template: Mapping[str, Any]) -> None:
@@ -118,19 +122,33 @@ class RowAppender:
             # Always a copy: callers reuse their buffers between rows (e.g. an mj_getState array).
             self._buffer[name].append(np.array(a, dtype=dtype, copy=True))
         self.n_rows += 1
+        if self._staged:
+            self._write_next()
         if len(next(iter(self._buffer.values()))) >= self.chunk:
-            self.flush()
+            self._stage()
 
     def flush(self) -> None:
-        """Write the buffered rows to the file."""
+        """Write every buffered row to the file."""
+        self._stage()
+        while self._staged:
+            self._write_next()
+
+    def _stage(self) -> None:
+        """Move the buffer into the write queue."""
         if not self._buffer or not next(iter(self._buffer.values())):
             return
+        while self._staged:  # an earlier buffer still queued: write it first, keeping row order
+            self._write_next()
         for name, rows in self._buffer.items():
-            dataset = self.group[name]
-            start = dataset.shape[0]
-            dataset.resize(start + len(rows), axis=0)
-            dataset[start:] = np.stack(rows)
+            self._staged.append((name, np.stack(rows)))
             rows.clear()
+
+    def _write_next(self) -> None:
+        name, block = self._staged.pop(0)
+        dataset = self.group[name]
+        start = dataset.shape[0]
+        dataset.resize(start + len(block), axis=0)
+        dataset[start:] = block
 
 
 def finish_atomically(partial: Path, final: Path) -> Path:

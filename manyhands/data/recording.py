@@ -305,8 +305,9 @@ def read_episode(path: str | Path, allow_partial: bool = False) -> Episode:
                 raise ValueError(f"{path} lacks required step field(s) {', '.join(absent)}")
             steps = {name: np.asarray(group[name][()]) for name in group}
             n_steps = int(file.attrs.get("n_steps", -1))
-            if not complete:
+            if not complete:  # written up to a crash: the rows every field has
                 n_steps = min((len(a) for a in steps.values()), default=0)
+                steps = {name: a[:n_steps] for name, a in steps.items()}
             for name, values in steps.items():
                 if len(values) != n_steps:
                     raise ValueError(f"{path}: step field {name!r} has {len(values)} rows, the episode {n_steps}")

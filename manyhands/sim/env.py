@@ -35,6 +35,10 @@ WORLD_BOUND = 3.0
 MAX_LINEAR_SPEED = 20.0
 MAX_ANGULAR_SPEED = 100.0
 
+# Offscreen render settings, (shadow map size, samples): on a CPU renderer (EGL on
+# llvmpipe) "full" takes about 95 ms for a 480 x 480 view, "fast" about 34 ms.
+RENDER_QUALITY = {"fast": (2048, 0), "full": (4096, 4)}
+
 # What get_state() holds: everything mj_step reads (incl. ctrl = the root targets,
 # mocap poses = the target marker and the door frame, and the solver warm start).
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -132,6 +136,7 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     | render_mode | None | "rgb_array" renders ``render_camera`` |
     | render_width, render_height | 480, 480 | image size |
     | render_camera | "operator" | "operator", "side" or "top" |
+    | render_quality | "fast" | "fast": 2048 px shadow map, no multisampling (a third of the time of "full" on a CPU renderer); "full": MuJoCo's 4096 px and 4x MSAA |
     | object_friction_scale | 1.0 | object friction x this; a (low, high) range draws a value per reset |
     | object_density_scale | 1.0 | object masses and inertias x this; range as above |
     | finger_kp_scale | 1.0 | finger PD stiffness x this; range as above |
@@ -177,6 +182,7 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         render_width: int = 480,
         render_height: int = 480,
         render_camera: str = OPERATOR_CAMERA,
+        render_quality: str = "fast",
         object_friction_scale: Scale = 1.0,
         object_density_scale: Scale = 1.0,
         finger_kp_scale: Scale = 1.0,
@@ -197,6 +203,9 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.reward_type = reward_type
         self.render_mode = render_mode
         self.render_width, self.render_height, self.render_camera = int(render_width), int(render_height), render_camera
+        if render_quality not in RENDER_QUALITY:
+            raise ValueError(f"render_quality must be one of {sorted(RENDER_QUALITY)}, got {render_quality!r}")
+        self.render_quality = render_quality
         self.scales: dict[str, Scale] = {
             "object_friction": _check_scale("object_friction_scale", object_friction_scale),
             "object_density": _check_scale("object_density_scale", object_density_scale),
@@ -595,6 +604,9 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
             return None
         if self._renderer is None:
+            # The context reads the shadow map size and sample count when it is made.
+            quality = self.model.vis.quality
+            quality.shadowsize, quality.offsamples = RENDER_QUALITY[self.render_quality]
             self._renderer = mujoco.Renderer(self.model, self.render_height, self.render_width)
         self._renderer.update_scene(self.data, camera=self.render_camera)
         return self._renderer.render()

@@ -24,6 +24,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from manyhands.data.hdf5 import DEFAULT_CHUNK
 from manyhands.data.recording import EpisodeMetadata, EpisodeWriter, default_state_spec
 from manyhands.geometry import quat_to_mat
 from manyhands.perception.calibration import Calibration, CalibrationConfig, Calibrator
@@ -33,6 +34,9 @@ from manyhands.perception.types import CameraFrame, HandState, LandmarkFrame
 from manyhands.teleop.alignment import SceneAlignment
 from manyhands.teleop.view import ViewStatus, compose_view
 
+# Rows of a recorded episode held in memory before a write (and per HDF5 chunk: 512 MuJoCo states
+# of the customized hand in a Relocate scene are about 1.6 MB).
+MAX_EPISODE_CHUNK = 512
 
 @dataclass
 class SessionConfig:
@@ -234,11 +238,14 @@ class TeleopSession:
         alignment = SceneAlignment.from_calibration(
             self.calibration, np.asarray(env.wrist_pos, dtype=float), start_rot, self.config.motion_scale
         )
+        horizon = int(getattr(env, "horizon", 250))
         writer = None
         if record and self.out_dir is not None:
             path = self.out_dir / f"episode_{len(self.results):04d}_seed{seed}.h5"
-            writer = EpisodeWriter(path, self._metadata(seed), overwrite=True)
-        horizon = int(getattr(env, "horizon", 250))
+            # The episode's rows stay in memory and are written when it ends (or the camera goes):
+            # an HDF5 write on the frame path costs 1-5 ms, the whole budget of the stages after detection.
+            writer = EpisodeWriter(path, self._metadata(seed), overwrite=True,
+                                   chunk=min(max(DEFAULT_CHUNK, horizon + 1), MAX_EPISODE_CHUNK))
         steps, frame_index = 0, 0
         stage_times: dict[str, float | None] = {"stage1": None, "stage2": None}
         info: dict[str, Any] = {"success": False, "stage1": False, "stage2": False}
@@ -278,6 +285,7 @@ class TeleopSession:
                 self.timer.add("control_sim", t2 - t1)
                 # Everything but the camera and the window, for the latency budget.
                 self.timer.add("pipeline", self._detect_seconds + (t2 - t0))
+                self.timer.add("after_detection", t2 - t0)
                 confidences.append(hand.confidence)
                 self._status.confidence, self._status.tracking = hand.confidence, hand.tracking
                 self._status.elapsed = steps * env.control_dt
