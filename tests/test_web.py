@@ -427,7 +427,8 @@ def test_a_plain_browser_streams_and_draws_in_two_windows(tmp_path: Path, hand_m
         with PlainChromium(clip, [web.url("camera"), web.url("operator")], tmp_path / "profile", CHROMIUM) as browser:
             # A page in a background tab would be throttled to about 1 frame a second.
             assert _wait(lambda: web.stats()["camera_fps"] > 20 and web.stats()["operator_paint_fps"] > 5, 60)
-            assert web.stats()["camera_page"]["sent"] > 20
+            # The camera page reports its own counters once a second.
+            assert _wait(lambda: web.stats()["camera_page"].get("sent", 0) > 20, 10)
         assert browser.process.poll() is not None  # stopped on leaving the block
     finally:
         web.stop_thread()

@@ -23,6 +23,7 @@ import json
 import logging
 import secrets
 import ssl
+import sys
 import threading
 import time
 from collections import deque
@@ -39,6 +40,7 @@ from manyhands.web.source import BrowserCameraSource
 
 log = logging.getLogger(__name__)
 COOKIE = "manyhands_token"
+SWITCH_INTERVAL_S = 0.001
 STATIC = resources.files("manyhands.web") / "static"
 
 
@@ -172,6 +174,9 @@ class WebConsole:
         await site.start()
         if self.options.port == 0:  # an ephemeral port (tests): read back which one
             self.port = site._server.sockets[0].getsockname()[1]  # type: ignore[union-attr]
+        # The event loop (receiving frames) and the pipeline thread share the GIL: with Python's
+        # default 5 ms switch interval a frame can wait that long for the other thread.
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         self.controller.start()
         if ready is not None:
             ready.set()
