@@ -3,8 +3,8 @@
 Runs ``manyhands serve``'s :class:`~manyhands.web.server.WebConsole` with the real
 pipeline (MediaPipe, calibration, fitting, confidence PD, recorder) and one headless
 Chromium, with nothing attached to it, whose fake camera plays a clip of the drawn
-open hand at 30 fps: one tab is the camera page, which streams it, the other the
-operator page, which shows the scene. (The tests drive the pages with Playwright;
+open hand at 30 fps: one window is the camera page, which streams it, the other
+the operator page, which shows the scene. (The tests drive the pages with Playwright;
 here it would cost the server's process the decoding of every websocket frame,
 which Playwright forwards to its client.) After calibration it records episodes
 (starting one whenever one ends) and measures, over ``--seconds`` of recording:

@@ -84,7 +84,7 @@ async def _open_windows(endpoint: str, urls: list[str], window: tuple[int, int],
 
 
 class PlainChromium:
-    """A headless Chromium process with one tab per URL and no automation attached (for the benchmark).
+    """A headless Chromium process with one window per URL and no automation attached (for the benchmark).
 
     Headless Chromium opens one page from its command line; the others are opened,
     each in a window of its own, by one DevTools command, and the connection is

@@ -134,31 +134,31 @@ function animate(now) {
 }
 
 function paint(now) {
-  const before = lastPaint;
-  paintOnce(now);
-  if (lastPaint !== before) stats.paints += 1;
+  if (paintOnce()) { lastPaint = now; stats.paints += 1; }
 }
 
-function paintOnce(now) {
+function paintOnce() { // whether anything was drawn
+  let drew = false;
   if (latest) {
     const st = latest;
     latest = null;
     applyPoses(st.poses);
     showState(st);
     showCamera(st.camera_connected, st.camera_fps);
-    lastPaint = now;
+    drew = true;
   }
   if (latestImage) {
     drawImage(latestImage.buffer, latestImage.state);
     latestImage = null;
-    lastPaint = now;
+    drew = true;
   }
   if (renderer && needsRender && bodies.length) {
     renderer.render(scene, camera);
     stats.renders += 1;
     needsRender = false;
-    lastPaint = now;
+    drew = true;
   }
+  return drew;
 }
 
 // ------------------------------------------------------------------ the camera image
