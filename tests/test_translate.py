@@ -177,7 +177,7 @@ def recorded(tmp_path_factory):
 def translated(recorded):
     from manyhands.retarget.translate import translate_episode
 
-    return {hand: translate_episode(recorded, hand) for hand in ("allegro", "adroit")}
+    return {hand: translate_episode(recorded, hand) for hand in ("allegro", "svh", "adroit")}
 
 
 def test_source_keypoints_follow_the_recorded_states(recorded):
@@ -207,6 +207,12 @@ def test_source_keypoints_follow_the_recorded_states(recorded):
     target = extract_source(episode, env)
     assert np.allclose(target.wrist_pos, source.wrist_pos)
     assert not np.allclose(target.keypoints["index_tip"], source.keypoints["index_tip"])
+    # The object track for the clearance term: the can's pose per frame, and the simulated
+    # hand's distance to it -- clear at the reset, in contact while it carries the can.
+    objects = target.objects
+    assert objects is not None and objects.bodies == ("object",) and objects.n_frames == source.n_frames
+    np.testing.assert_allclose(objects.body_pos[:, 0], source.object_pos, atol=1e-12)
+    assert objects.hand_distance[0] > 0.01 and (objects.hand_distance <= 0).sum() > 20
 
 
 def test_replay_of_translated_demos_succeeds(translated):

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from manyhands.hand.shape import HandShape
 from manyhands.hand.skeleton import FINGERS, LANDMARK_NAMES
 from manyhands.robots.base import RobotHand
 
@@ -60,6 +61,16 @@ class RetargetConfig:
     middle_weight: float = 0.25  # weight of middle-phalanx keypoints (finger posture)
     palm_weight: float = 1.0  # weight of the palm (fixed by the root, so it only shows in the error)
     weights: dict[str, float] = field(default_factory=dict)  # per-landmark overrides of the three above
+    # Root slack (m): how far the palm may shift (per root-frame axis) off where the
+    # wrist and palm_offset put it, so that a hand whose fingers cannot curl like the
+    # operator's still reaches the grasp (0: the root follows the wrist exactly).
+    root_slack: float = 0.0
+    root_slack_weight: float = 1.0  # cost of the shift per m^2, on the keypoint errors' scale
+    # Object clearance (m; offline, when the object's track is given): on frames where the
+    # operator's hand is clear of the object, the robot keeps as clear, up to this much
+    # (see manyhands.retarget.clearance); 0 turns it off.
+    clearance: float = 0.01
+    clearance_weight: float = 30.0  # cost per m^2 of clearance missing, on the keypoint errors' scale
     # Smoothness alpha in alpha ||q_t - q_{t-1}||^2 (m^2 per rad^2): a 0.1 rad jump
     # costs as much as 1.4 mm of fingertip error.
     alpha: float = 2e-4
@@ -92,6 +103,10 @@ class RetargetConfig:
             "pinch_threshold",
             "pinch_distance",
             "rescue_error",
+            "root_slack",
+            "root_slack_weight",
+            "clearance",
+            "clearance_weight",
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"RetargetConfig.{name} must be >= 0, got {getattr(self, name)}")
@@ -168,12 +183,17 @@ class RetargetConfig:
     # -------------------------------------------------------------- defaults
 
     @classmethod
-    def for_hand(cls, hand: RobotHand, **overrides: Any) -> RetargetConfig:
+    def for_hand(cls, hand: RobotHand, operator: HandShape | None = None, **overrides: Any) -> RetargetConfig:
         """The default config of a hand, resolved (keypoints, scale and palm_offset filled in)."""
-        return cls(hand=hand.name, **overrides).resolve(hand)
+        return cls(hand=hand.name, **overrides).resolve(hand, operator)
 
-    def resolve(self, hand: RobotHand) -> RetargetConfig:
-        """Fill the ``None`` fields (keypoints, scale, palm_offset) from the hand and check the sites exist."""
+    def resolve(self, hand: RobotHand, operator: HandShape | None = None) -> RetargetConfig:
+        """Fill the ``None`` fields (keypoints, scale, palm_offset) from the hand and check the sites exist.
+
+        ``operator``: the shape of the hand the source comes from (default: the
+        average operator); scale and palm offset are derived against it, so a big
+        operator's grasp is shrunk more onto a small robot hand.
+        """
         if hand.name != self.hand:
             raise ValueError(f"config is for hand {self.hand!r}, not {hand.name!r}")
         keypoints = self.keypoints
@@ -190,10 +210,11 @@ class RetargetConfig:
         missing = [s for s, _ in keypoints if hand.spec.site(s) is None]
         if missing:
             raise ValueError(f"hand {hand.name!r}: the model has no site named {missing}")
-        scale = self.scale if self.scale is not None else default_scale(hand, keypoints)
+        scale = self.scale if self.scale is not None else default_scale(hand, keypoints, operator)
         offset = self.palm_offset
         if offset is None:
-            offset = default_palm_offset(hand, keypoints, scale, [self.weight_of(lm) for _, lm in keypoints])
+            weights = [self.weight_of(lm) for _, lm in keypoints]
+            offset = default_palm_offset(hand, keypoints, scale, weights, operator)
         return dataclasses.replace(self, keypoints=keypoints, scale=scale, palm_offset=tuple(offset))
 
     def weight_of(self, landmark: str) -> float:
@@ -205,14 +226,14 @@ class RetargetConfig:
         return self.tip_weight if is_tip(landmark) else self.middle_weight
 
 
-def human_flat_keypoints() -> dict[str, np.ndarray]:
-    """The average operator's flat hand: every landmark and the palm centre (3,) in the wrist frame."""
+def human_flat_keypoints(operator: HandShape | None = None) -> dict[str, np.ndarray]:
+    """An operator's (default: the average one's) flat hand: every landmark and the palm centre (3,) in the wrist frame."""
     from manyhands.hand.kinematics import forward_kinematics
     from manyhands.hand.limits import flat_pose
-    from manyhands.hand.shape import HandShape
     from manyhands.retarget.optimizer import palm_point
 
-    landmarks = forward_kinematics(HandShape().rest_skeleton(), flat_pose()[None])[0]
+    shape = operator if operator is not None else HandShape()
+    landmarks = forward_kinematics(shape.rest_skeleton(), flat_pose()[None])[0]
     out = {name: landmarks[i] for i, name in enumerate(LANDMARK_NAMES)}
     out["palm"] = palm_point(landmarks[None])[0]
     return out
@@ -235,12 +256,14 @@ def robot_flat_keypoints(hand: RobotHand, keypoints: tuple[tuple[str, str], ...]
     return {lm: (data.site(s).xpos - pos) @ rot for s, lm in keypoints}
 
 
-def default_scale(hand: RobotHand, keypoints: tuple[tuple[str, str], ...]) -> float:
-    """Robot over human palm-to-middle-tip length at the flat pose, rounded to 0.01."""
+def default_scale(
+    hand: RobotHand, keypoints: tuple[tuple[str, str], ...], operator: HandShape | None = None
+) -> float:
+    """Robot over human (``operator``, default the average) palm-to-middle-tip length at the flat pose, rounded to 0.01."""
     if "middle_tip" not in {lm for _, lm in keypoints}:
         return 1.0
     robot = robot_flat_keypoints(hand, keypoints)
-    human = human_flat_keypoints()
+    human = human_flat_keypoints(operator)
     ratio = np.linalg.norm(robot["middle_tip"] - robot["palm"]) / np.linalg.norm(
         human["middle_tip"] - human["palm"]
     )
@@ -248,7 +271,11 @@ def default_scale(hand: RobotHand, keypoints: tuple[tuple[str, str], ...]) -> fl
 
 
 def default_palm_offset(
-    hand: RobotHand, keypoints: tuple[tuple[str, str], ...], scale: float, weights: list[float]
+    hand: RobotHand,
+    keypoints: tuple[tuple[str, str], ...],
+    scale: float,
+    weights: list[float],
+    operator: HandShape | None = None,
 ) -> tuple[float, float, float]:
     """Weighted mean mismatch of the flat hands' finger keypoints about their palms, rounded to 0.1 mm.
 
@@ -258,7 +285,7 @@ def default_palm_offset(
     the flat pose; this offset (root frame) removes that constant part.
     """
     robot = robot_flat_keypoints(hand, keypoints)
-    human = human_flat_keypoints()
+    human = human_flat_keypoints(operator)
     diffs, ws = [], []
     for (_, lm), w in zip(keypoints, weights):
         # The thumb is left out: thumb bases differ most between hands, and the offset

@@ -22,6 +22,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from manyhands.retarget.clearance import OBSTACLE_TYPE, ObstacleGeom, add_obstacles
 from manyhands.robots.base import RobotHand
 
 
@@ -49,14 +50,40 @@ def _resolve_couplings(hand: RobotHand, names: Sequence[str]) -> dict[str, tuple
 class HandKinematics:
     """Keypoint forward kinematics and Jacobians of one hand over its free (uncoupled) joints."""
 
-    def __init__(self, hand: RobotHand, sites: Sequence[str], include_root: bool = False) -> None:
+    def __init__(
+        self,
+        hand: RobotHand,
+        sites: Sequence[str],
+        include_root: bool = False,
+        root_slack: float = 0.0,
+        obstacles: tuple[int, Sequence[ObstacleGeom], float] | None = None,
+    ) -> None:
         self.hand = hand
-        self.model = hand.compile()
+        # obstacles = (number of bodies, geoms, margin): mocap copies of an object
+        # beside the hand, for the clearance rows (see manyhands.retarget.clearance).
+        self.obstacle_mocap = np.zeros(0, dtype=int)
+        if obstacles is None:
+            self.model = hand.compile()
+        else:
+            n_bodies, geoms, margin = obstacles
+            spec = hand.spec.copy()
+            names = add_obstacles(spec, n_bodies, geoms, margin)
+            self.model = spec.compile()
+            self.obstacle_mocap = np.array([self.model.body(n).mocapid[0] for n in names], dtype=int)
+            self._obstacle_geoms = np.flatnonzero(self.model.geom_contype == OBSTACLE_TYPE)
         self.data = mujoco.MjData(self.model)
         self.include_root = include_root
         m = self.model
-        self.joint_names: tuple[str, ...] = (tuple(hand.root_joints) if include_root else ()) + tuple(
-            hand.all_finger_joints
+        # root_slack > 0: the flying root's translations join the free joints, within
+        # +-root_slack of the rest pose (the palm may shift off the wrist anchor).
+        self.slide_names: tuple[str, ...] = ()
+        if root_slack > 0:
+            slide = int(mujoco.mjtJoint.mjJNT_SLIDE)
+            self.slide_names = tuple(j for j in hand.root_joints if int(m.jnt_type[m.joint(j).id]) == slide)
+            if include_root or hand.mounting != "flying" or not self.slide_names:
+                raise ValueError(f"hand {hand.name!r}: root slack needs a flying root solved apart from the fingers")
+        self.joint_names: tuple[str, ...] = (
+            (tuple(hand.root_joints) if include_root else ()) + self.slide_names + tuple(hand.all_finger_joints)
         )
         coupled = _resolve_couplings(hand, self.joint_names)
         self.free_names: tuple[str, ...] = tuple(j for j in self.joint_names if j not in coupled)
@@ -87,6 +114,10 @@ class HandKinematics:
         self.dof_expand[dof_adr] = self.expand
 
         self.lower, self.upper = self._free_bounds(joints)
+        for name in self.slide_names:
+            k = self.free_names.index(name)
+            q0 = m.qpos0[m.joint(name).qposadr[0]]
+            self.lower[k], self.upper[k] = q0 - root_slack, q0 + root_slack
         self.qpos0 = m.qpos0.copy()
         self.site_names = tuple(sites)
         self.site_ids = np.array([m.site(s).id for s in self.site_names], dtype=int)
@@ -149,6 +180,38 @@ class HandKinematics:
         for k, site in enumerate(self.site_ids):
             mujoco.mj_jacSite(self.model, self.data, self._jac_rows[k], None, int(site))
         return self._jac @ self.dof_expand
+
+    def set_obstacle_poses(self, pos: np.ndarray, rot: np.ndarray) -> None:
+        """Place the obstacle bodies (B, 3) / (B, 3, 3) in the world (takes effect at the next :meth:`positions`)."""
+        quat = np.empty(4)
+        for k, mocap in enumerate(self.obstacle_mocap):
+            self.data.mocap_pos[mocap] = pos[k]
+            mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot[k]).ravel())
+            self.data.mocap_quat[mocap] = quat
+
+    def obstacle_distances(self, required: float, jacobian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """Signed distances (n,) of the robot-obstacle contacts closer than ``required`` at the state of the last
+        :meth:`positions` call, and with ``jacobian`` their gradients over x (n, n_free)."""
+        m, d = self.model, self.data
+        mujoco.mj_collision(m, d)
+        if d.ncon == 0:
+            return np.zeros(0), (np.zeros((0, self.n_free)) if jacobian else None)
+        contacts = d.contact
+        close = np.flatnonzero(contacts.dist < required)
+        dist = contacts.dist[close].copy()
+        if not jacobian:
+            return dist, None
+        mujoco.mj_comPos(m, d)
+        jac = np.empty((len(close), self.n_free))
+        point_jac = np.zeros((3, m.nv))
+        for row, i in enumerate(close):
+            g1, g2 = contacts.geom1[i], contacts.geom2[i]
+            # The normal points from geom1 to geom2: moving the robot's geom along it
+            # (as geom2) or against it (as geom1) opens the gap.
+            robot, sign = (g2, 1.0) if g1 in self._obstacle_geoms else (g1, -1.0)
+            mujoco.mj_jac(m, d, point_jac, None, contacts.pos[i], int(m.geom_bodyid[robot]))
+            jac[row] = sign * (contacts.frame[i, :3] @ point_jac) @ self.dof_expand
+        return dist, jac
 
     def body_pose(self, body: str) -> tuple[np.ndarray, np.ndarray]:
         """World position (3,) and rotation (3, 3) of a body at the current state."""

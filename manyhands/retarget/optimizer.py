@@ -47,6 +47,7 @@ from scipy.linalg.lapack import dposv
 from manyhands.hand.fitting import PALM_LANDMARKS, _kabsch, _model_palm
 from manyhands.hand.shape import HandShape
 from manyhands.hand.skeleton import BASE_LANDMARKS, LANDMARK_NAMES, N_LANDMARKS
+from manyhands.retarget.clearance import ObjectTrack
 from manyhands.retarget.config import RetargetConfig
 from manyhands.retarget.kinematics import HandKinematics
 from manyhands.robots.base import RobotHand
@@ -127,6 +128,8 @@ class KeypointProblem:
         origin: Sequence[int],
         weights: Sequence[float],
         alpha: float,
+        slack_weight: float = 1.0,
+        clearance_weight: float = 0.0,
     ) -> None:
         if kin.include_root:
             raise ValueError(
@@ -153,6 +156,15 @@ class KeypointProblem:
         self._shift = np.tile(self.root_pos, n_sites)
         self.smooth = kin.expand.T @ kin.expand  # ||q - q'||^2 = (x - x')^T E^T E (x - x')
         self._sqrt_w = np.repeat(np.sqrt(self.weights), 3)
+        # Root slack (root translations among the free joints, see HandKinematics): each
+        # metre of shift off the wrist anchor costs slack_weight per m^2, like keypoint error.
+        self.x_rest = kin.default_free()
+        self.prior = np.zeros(kin.n_free)
+        self.prior[[kin.free_names.index(n) for n in kin.slide_names]] = float(slack_weight)
+        # Object clearance (kinematics built with obstacles): the clearance the current
+        # frame asks for (m; None: no term), set by the caller with the obstacle poses.
+        self.clearance_weight = float(clearance_weight)
+        self.required: float | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -168,6 +180,29 @@ class KeypointProblem:
     def _sqrt_weights(self, weights: np.ndarray | None) -> np.ndarray:
         return self._sqrt_w if weights is None else np.repeat(np.sqrt(np.asarray(weights, dtype=float)), 3)
 
+    def _prior_cost(self, x: np.ndarray) -> float:
+        e = x - self.x_rest
+        return float(self.prior @ (e * e))
+
+    def _clearance_active(self) -> bool:
+        return self.required is not None and self.clearance_weight > 0 and len(self.kin.obstacle_mocap) > 0
+
+    def _clearance_cost(self) -> float:
+        """w_c sum max(0, required - d)^2 at the kinematics' current state (0 without a clearance term)."""
+        if not self._clearance_active():
+            return 0.0
+        dist, _ = self.kin.obstacle_distances(self.required)
+        gap = self.required - dist
+        return self.clearance_weight * float(gap @ gap)
+
+    def _clearance_terms(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Half gradient (n_free,) and Gauss-Newton matrix of the clearance cost at the current state."""
+        if not self._clearance_active():
+            return None
+        dist, jac = self.kin.obstacle_distances(self.required, jacobian=True)
+        gap = self.required - dist
+        return -self.clearance_weight * (jac.T @ gap), self.clearance_weight * (jac.T @ jac)
+
     def _residual(self, x: np.ndarray, target: np.ndarray, sw: np.ndarray) -> np.ndarray:
         return sw * (self.select @ (self.kin.positions(x).ravel() - self._shift) - target)
 
@@ -180,7 +215,7 @@ class KeypointProblem:
     ) -> float:
         """Objective value: weighted squared residuals plus alpha ||q - q_prev||^2 (when x_prev is given)."""
         r = self._residual(np.asarray(x, dtype=float), np.ravel(targets), self._sqrt_weights(weights))
-        value = float(r @ r)
+        value = float(r @ r) + self._prior_cost(x) + self._clearance_cost()
         if x_prev is not None:
             d = x - x_prev
             value += self.alpha * float(d @ self.smooth @ d)
@@ -197,7 +232,10 @@ class KeypointProblem:
         sw = self._sqrt_weights(weights)
         r = self._residual(np.asarray(x, dtype=float), np.ravel(targets), sw)
         jac = sw[:, None] * (self.select @ self.kin.jacobian())
-        g = 2.0 * (jac.T @ r)
+        g = 2.0 * (jac.T @ r + self.prior * (x - self.x_rest))
+        terms = self._clearance_terms()
+        if terms is not None:
+            g += 2.0 * terms[0]
         if x_prev is not None:
             g += 2.0 * self.alpha * (self.smooth @ (x - x_prev))
         return g
@@ -232,7 +270,8 @@ class KeypointProblem:
         x = kin.clip(np.asarray(x0, dtype=float))
         r = self._residual(x, target, sw)
         d = x - xp
-        cost = float(r @ r) + alpha * float(d @ smooth @ d)
+        prior, x_rest = self.prior, self.x_rest
+        cost = float(r @ r) + alpha * float(d @ smooth @ d) + self._prior_cost(x) + self._clearance_cost()
         # The damping carries over from the last frame: successive frames are alike,
         # and a nearly flat direction (a finger whose keypoints barely move with one
         # joint) keeps needing the damping it needed before, rather than being
@@ -244,8 +283,11 @@ class KeypointProblem:
                 break
             iterations += 1
             jac = sw[:, None] * (self.select @ kin.jacobian())  # state is at x
-            grad = jac.T @ r + alpha * (smooth @ d)  # half the gradient, as GN's normal equations use
-            hess = jac.T @ jac + alpha * smooth
+            grad = jac.T @ r + alpha * (smooth @ d) + prior * (x - x_rest)  # half the gradient (GN's normal equations)
+            hess = jac.T @ jac + alpha * smooth + np.diag(prior)
+            terms = self._clearance_terms()  # the state is still at x
+            if terms is not None:
+                grad, hess = grad + terms[0], hess + terms[1]
             # Active set: a joint on a bound that the gradient pushes further out stays put.
             blocked = ((x <= lo + _BOUND_EPS) & (grad > 0)) | ((x >= hi - _BOUND_EPS) & (grad < 0))
             accepted = False
@@ -259,7 +301,8 @@ class KeypointProblem:
                 x_new = kin.clip(x + step)
                 r_new = self._residual(x_new, target, sw)
                 d_new = x_new - xp
-                cost_new = float(r_new @ r_new) + alpha * float(d_new @ smooth @ d_new)
+                cost_new = (float(r_new @ r_new) + alpha * float(d_new @ smooth @ d_new) + self._prior_cost(x_new)
+                            + self._clearance_cost())
                 if cost_new < cost:
                     accepted = True
                     break
@@ -287,7 +330,8 @@ class KeypointProblem:
         reaches the fist's basin.
         """
         x0 = self.kin.default_free()
-        hi = np.where(np.isfinite(self.kin.upper), self.kin.upper, x0)
+        # Curl the fingers only: root slack starts at no shift.
+        hi = np.where(np.isfinite(self.kin.upper) & (self.prior == 0), self.kin.upper, x0)
         return [x0] + [self.kin.clip(x0 + f * (hi - x0)) for f in (0.4, 0.8)]
 
     def solve_multistart(
@@ -655,13 +699,18 @@ def _as_source(
     return SourceKeypoints.from_array(array, tuple(names), wrist_pos, wrist_rot)
 
 
-def position_problem(hand: RobotHand, config: RetargetConfig) -> KeypointProblem:
-    """The offline problem: every config keypoint matched in position (root frame)."""
+def position_problem(hand: RobotHand, config: RetargetConfig, objects: ObjectTrack | None = None) -> KeypointProblem:
+    """The offline problem: every config keypoint matched in position (root frame), the object kept clear of."""
     sites = tuple(s for s, _ in config.keypoints)
-    kin = HandKinematics(hand, sites)
+    obstacles = None
+    if objects is not None and config.clearance > 0:
+        obstacles = (len(objects.bodies), objects.geoms, config.clearance)
+    kin = HandKinematics(hand, sites, root_slack=config.root_slack, obstacles=obstacles)
     k = len(sites)
     weights = [config.weight_of(lm) for _, lm in config.keypoints]
-    return KeypointProblem(kin, list(range(k)), [-1] * k, weights, config.alpha)
+    return KeypointProblem(
+        kin, list(range(k)), [-1] * k, weights, config.alpha, config.root_slack_weight, config.clearance_weight
+    )
 
 
 def palm_anchored_targets(
@@ -675,6 +724,17 @@ def palm_anchored_targets(
     return anchor + scale * np.stack([local[lm] - palm for lm in landmarks], axis=1)
 
 
+def _objects_in_rest_frame(
+    objects: ObjectTrack, src: SourceKeypoints, palm_shift: np.ndarray, problem: KeypointProblem
+) -> ObjectTrack:
+    """The object track moved from the source world into the hand model's, frame by frame, as the
+    retargeting sees it: relative to the wrist-anchored root, placed at the model's rest root."""
+    w_pos, w_rot = src.wrist()
+    anchored = w_pos + np.einsum("tij,tj->ti", w_rot, palm_shift)
+    rot = np.einsum("ij,tkj->tik", problem.root_rot, w_rot)  # root_rot @ w_rot[t].T
+    return objects.moved(rot, problem.root_pos - np.einsum("tij,tj->ti", rot, anchored))
+
+
 def retarget_trajectory(
     source: SourceKeypoints | Mapping[str, np.ndarray] | np.ndarray,
     hand: RobotHand | str,
@@ -684,6 +744,7 @@ def retarget_trajectory(
     wrist_pos: np.ndarray | None = None,
     wrist_rot: np.ndarray | None = None,
     include_root: bool | None = None,
+    objects: ObjectTrack | None = None,
 ) -> RetargetResult:
     """Retarget source keypoint tracks to a hand, frame by frame, warm-started and smoothed.
 
@@ -692,7 +753,9 @@ def retarget_trajectory(
     (T, 3) / ``wrist_rot`` (T, 3, 3) give the wrist pose; without it the wrist
     frame is fitted to the palm landmarks. ``include_root`` (default: whether a
     wrist pose was given) also solves the root joints (flying: from the wrist
-    pose; arm: by IK), which then lead ``q``.
+    pose; arm: by IK), which then lead ``q``. ``objects`` (same frames and world as
+    the source, which then needs its wrist pose) adds the object-clearance term of
+    :mod:`manyhands.retarget.clearance`.
     """
     from manyhands.robots.registry import build_hand
 
@@ -703,7 +766,11 @@ def retarget_trajectory(
         include_root = src.has_wrist
     landmarks = tuple(lm for _, lm in config.keypoints)
     sites = tuple(s for s, _ in config.keypoints)
-    problem = position_problem(hand, config)
+    if objects is not None and not src.has_wrist:
+        raise ValueError("object clearance needs the wrist pose (the object is placed relative to it)")
+    if objects is not None and objects.n_frames != src.n_frames:
+        raise ValueError(f"the object track has {objects.n_frames} frames, the source {src.n_frames}")
+    problem = position_problem(hand, config, objects)
     kin = problem.kin
 
     x_default = kin.default_free()
@@ -718,11 +785,20 @@ def retarget_trajectory(
     iterations = np.empty(n_frames, dtype=int)
     frame_ms = np.empty(n_frames)
     local_err = np.empty((n_frames, len(sites)))
+    shift = np.zeros((n_frames, 3))  # root slack: the palm's shift off the wrist anchor, root frame
+    required = np.full(n_frames, np.nan)
+    if len(kin.obstacle_mocap):
+        objects = _objects_in_rest_frame(objects, src, local["palm"] - anchor, problem)
+        required = objects.required(config.clearance)
+    root_id = kin.model.body(hand.root_body).id
     problem.reset()
     x_prev: np.ndarray | None = None
     rms_prev = np.inf
     for t in range(n_frames):
         start = time.perf_counter()
+        if len(kin.obstacle_mocap):
+            kin.set_obstacle_poses(objects.body_pos[t], objects.body_rot[t])
+            problem.required = None if np.isnan(required[t]) else float(required[t])
         if x_prev is None:
             sol = problem.solve_multistart(
                 problem.cold_starts(),
@@ -757,19 +833,27 @@ def retarget_trajectory(
         xs[t], iterations[t] = sol.x, sol.iterations
         rms_prev = np.sqrt(sol.cost / weight_sum)
         local_err[t] = np.linalg.norm(sol.positions - targets[t], axis=1)
+        shift[t] = (kin.data.xpos[root_id] - problem.root_pos) @ problem.root_rot
         x_prev = sol.x
-    q_fingers = kin.full(xs)
+    n_slide = len(kin.slide_names)
+    q_fingers = kin.full(xs)[:, n_slide:]
+    finger_names = kin.joint_names[n_slide:]
 
     info: dict = {"scale": config.scale}
+    if n_slide:
+        info["max_root_shift_mm"] = float(1e3 * np.abs(shift).max())
+    if len(kin.obstacle_mocap):
+        info["clearance_frames"] = int(np.isfinite(required).sum())
     if not include_root:
         return RetargetResult(
-            q_fingers, kin.joint_names, local_err, landmarks, sites, iterations, frame_ms, config, False, info
+            q_fingers, finger_names, local_err, landmarks, sites, iterations, frame_ms, config, False, info
         )
 
     w_pos, w_rot = src.wrist()
     palm_shift = local["palm"] - anchor
-    root_pos = w_pos + np.einsum("tij,tj->ti", w_rot, palm_shift)
-    world_targets = root_pos[:, None, :] + np.einsum("tij,tkj->tki", w_rot, targets)
+    anchored = w_pos + np.einsum("tij,tj->ti", w_rot, palm_shift)  # the root as the wrist puts it
+    world_targets = anchored[:, None, :] + np.einsum("tij,tkj->tki", w_rot, targets)
+    root_pos = anchored + np.einsum("tij,tj->ti", w_rot, shift)
     full = HandKinematics(hand, sites, include_root=True)
     n_root = len(hand.root_joints)
     if hand.mounting == "arm":

@@ -33,6 +33,7 @@ import numpy as np
 
 from manyhands.data.recording import Episode
 from manyhands.hand.skeleton import LANDMARK_NAMES
+from manyhands.retarget.clearance import ObjectTrack, hand_object_distance, obstacle_geoms
 
 # Largest allowed difference between the reset scene and the recorded first
 # state for the task object (m): the object rests during the first step, so a
@@ -62,6 +63,7 @@ class SourceTrajectory:
     object_pos: np.ndarray  # (T + 1, 3) task object position (diagnostics)
     success: bool  # the source episode's own success
     extra: dict[str, Any] = field(default_factory=dict)
+    objects: ObjectTrack | None = None  # the task object's geoms, poses and distance to the (simulated) hand
 
     @property
     def n_frames(self) -> int:
@@ -239,11 +241,22 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
     # Finger actuator -> the qpos address of the joint it drives (one each on the customized hand).
     finger_act = np.array([model.actuator(a).id for a in env.hand.finger_actuators], dtype=np.intp)
     finger_qpos = model.jnt_qposadr[model.actuator_trnid[finger_act, 0]]
+    object_geoms = env.object_geom_ids
+    bodies, geoms = obstacle_geoms(model, object_geoms)
+    body_ids = [model.body(b).id for b in bodies]
+    colliding = (model.geom_contype | model.geom_conaffinity) > 0
+    hand_geoms = np.flatnonzero(colliding & (model.body_rootid[model.geom_bodyid] == root_id))
+    body_pos, body_rot = np.empty((n, len(body_ids), 3)), np.empty((n, len(body_ids), 3, 3))
+    distance = np.empty(n)
     for t in range(n):
         if t == 0:
             mujoco.mj_setState(model, data, initial, integration)
         else:
             mujoco.mj_setState(model, data, states[t - 1], meta.state_spec)
+        # The simulated hand (not the targets) against the object: the clearance it kept.
+        mujoco.mj_kinematics(model, data)
+        distance[t] = hand_object_distance(model, data, hand_geoms, object_geoms)
+        body_pos[t], body_rot[t] = data.xpos[body_ids], data.xmat[body_ids].reshape(-1, 3, 3)
         if finger_pose == "target":
             data.qpos[finger_qpos] = data.ctrl[finger_act]  # ctrl is part of the state: the targets
         mujoco.mj_kinematics(model, data)  # positions only: all the keypoints need
@@ -262,5 +275,5 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
         control_dt=float(meta.timestep or env.control_dt),
         keypoints={name: sites[:, k].copy() for k, name in enumerate(names)},
         wrist_pos=wrist_pos, wrist_rot=wrist_rot, object_pos=object_pos, success=bool(episode.success),
-        extra=extra,
+        extra=extra, objects=ObjectTrack(bodies, geoms, body_pos, body_rot, distance),
     )

@@ -18,7 +18,6 @@ writes one Minari dataset per (task, object, hand) with
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import multiprocessing
 import os
@@ -45,26 +44,21 @@ from manyhands.retarget.source import SourceTrajectory, extract_source, rebuild_
 DEFAULT_HANDS: tuple[str, ...] = ("allegro", "svh", "adroit")
 
 
-# How much further towards the back of the hand (root frame z, m) the SVH's root
-# sits than its retargeting default puts it.
-SVH_BACK_SHIFT = 0.02
-
-
 def default_retarget_configs() -> dict[str, Any]:
     """Per-hand retargeting settings the replay check asks for; hands not listed use their defaults.
 
-    SVH: anchored as its retargeting default has it, its palm and its long,
-    straight thumb knock the can over before the fingers close (no Relocate
-    demo of the scripted operator replays successfully); with its root 2 cm
-    further towards the back of the hand the grasp forms (about a third to a
-    half replay successfully). Allegro and Adroit lose with such a shift.
+    Left unresolved: scale and palm offset are derived per episode against its
+    operator's hand shape (:func:`translate_episode`).
+
+    SVH: its fingers cannot curl as far as a person's (proximal joints stop at
+    46 degrees), so with its root pinned to the wrist the curled fingertips end
+    short of the operator's and the can slips out; a root slack of 4 cm lets the
+    palm move in on the grasp (about 2 cm, a few mm on the approach). Its long
+    thumb sweeps through the can on the approach unless kept 2 cm clear of it.
     """
     from manyhands.retarget.config import RetargetConfig
-    from manyhands.robots.registry import build_hand
 
-    svh = RetargetConfig.for_hand(build_hand("svh"))
-    x, y, z = svh.palm_offset
-    return {"svh": dataclasses.replace(svh, palm_offset=(x, y, z + SVH_BACK_SHIFT))}
+    return {"svh": RetargetConfig(hand="svh", root_slack=0.04, root_slack_weight=0.3, clearance=0.02)}
 
 
 @dataclass(frozen=True)
@@ -151,9 +145,10 @@ def retarget_source(source: SourceTrajectory, env, robot: RobotModel, config=Non
         return (p - o_s) @ turn.T + o_h
 
     keypoints = {name: move(track) for name, track in source.keypoints.items()}
+    objects = source.objects.moved(turn, o_h - turn @ o_s) if source.objects is not None else None
     result = retarget_trajectory(
         keypoints, hand, config, wrist_pos=move(source.wrist_pos),
-        wrist_rot=np.einsum("ij,tjk->tik", turn, source.wrist_rot), include_root=True,
+        wrist_rot=np.einsum("ij,tjk->tik", turn, source.wrist_rot), include_root=True, objects=objects,
     )
     index = {name: i for i, name in enumerate(result.joint_names)}
     missing = [n for n in robot.joint_names if n not in index]
@@ -235,7 +230,7 @@ def translate_episode(path: str | Path, hand: str, config: TranslateConfig | Non
     raw = env.unwrapped
 
     t0 = time.perf_counter()
-    q, kp_error = retarget_source(source, raw, robot, config.retarget.get(hand))
+    q, kp_error = retarget_source(source, raw, robot, _episode_config(config.retarget.get(hand), raw.hand, meta))
     timings["retarget"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -259,6 +254,15 @@ def translate_episode(path: str | Path, hand: str, config: TranslateConfig | Non
         translated=translated, replay=replay, keypoint_error_mm=1000.0 * kp_error, tracking=tracking,
         seconds=time.perf_counter() - start, timings=timings,
     )
+
+
+def _episode_config(config, hand, meta):
+    """The hand's retarget config resolved against the episode's operator (its recorded hand shape)."""
+    from manyhands.hand.shape import HandShape
+    from manyhands.retarget.config import RetargetConfig
+
+    operator = HandShape(np.asarray(meta.betas)) if meta.betas is not None else None
+    return (config or RetargetConfig(hand=hand.name)).resolve(hand, operator)
 
 
 def _job(args: tuple[str, str, TranslateConfig]) -> TranslatedDemo | TranslationFailure:

@@ -476,6 +476,11 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         """Body id of the task object (the relocated object, the mug, the door handle)."""
         return self._object_body_id
 
+    @property
+    def object_geom_ids(self) -> np.ndarray:
+        """Colliding geoms of the task's object bodies (the object; for the door, the door and its handle)."""
+        return self._obj_geoms.copy()
+
     def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """True (noise-free) object position (3,) and quaternion (4,) in the world."""
         return self.data.xpos[self._object_body_id].copy(), self.data.xquat[self._object_body_id].copy()

@@ -1,0 +1,152 @@
+"""Object clearance: where the operator's hand kept clear of the object, the robot hand keeps clear too.
+
+Keypoint retargeting knows nothing of the object, and a robot hand is not the
+operator's: its thumb may be longer, its palm bigger. Matching keypoints on the
+approach, such a hand sweeps through space the operator's hand passed by (the
+SVH's long thumb tips the soup can over before its fingers close). The
+clearance term adds to each frame's objective
+
+    w_c * sum_i max(0, c_t - d_i)^2,    c_t = min(clearance, s_t)
+
+over the robot-object contact pairs MuJoCo's collision detection reports within
+the margin, where d_i is a pair's signed distance and s_t the distance between
+the operator's simulated hand and the object at frame t. Frames where the
+operator's hand touches the object (s_t <= 0) carry no term: the grasp, whose
+finger targets go into the object, is left to the keypoints.
+
+The object enters as an :class:`ObjectTrack`: copies of its collision geoms and
+the poses of their bodies per frame, read from the recorded scene. The robot
+side (mocap copies of the geoms beside the hand, the contact rows and their
+Jacobians) lives in :class:`~manyhands.retarget.kinematics.HandKinematics`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+# Collision bits of the clearance models: robot geoms are found by obstacle
+# geoms only, so hand self-contacts and obstacle-obstacle pairs never show up.
+ROBOT_AFFINITY = 2
+OBSTACLE_TYPE = 2
+# How far out the operator's hand-object distance is measured (m): a bigger
+# clearance than this is never asked for.
+DISTANCE_CAP = 0.05
+
+
+@dataclass(frozen=True)
+class ObstacleGeom:
+    """One collision geom of the object, as compiled: its body's index in the track, shape and placement."""
+
+    body: int  # index into ObjectTrack.bodies
+    type: int  # mjtGeom
+    size: tuple[float, float, float]
+    pos: tuple[float, float, float]  # in the body frame
+    quat: tuple[float, float, float, float]
+    vertices: np.ndarray | None = None  # (N, 3) mesh points in the geom frame (type mesh)
+
+
+@dataclass
+class ObjectTrack:
+    """The object over a trajectory (T frames): geoms, body poses (world of the source), the operator's hand distance."""
+
+    bodies: tuple[str, ...]
+    geoms: tuple[ObstacleGeom, ...]
+    body_pos: np.ndarray  # (T, B, 3)
+    body_rot: np.ndarray  # (T, B, 3, 3)
+    hand_distance: np.ndarray  # (T,) operator's hand to object, m (<= 0: touching; DISTANCE_CAP: at least that)
+
+    def __post_init__(self) -> None:
+        n = len(self.hand_distance)
+        if self.body_pos.shape != (n, len(self.bodies), 3) or self.body_rot.shape != (n, len(self.bodies), 3, 3):
+            raise ValueError("ObjectTrack: body poses must be (T, B, 3) and (T, B, 3, 3) for T distances")
+        if any(not 0 <= g.body < len(self.bodies) for g in self.geoms):
+            raise ValueError("ObjectTrack: a geom names a body the track does not have")
+
+    @property
+    def n_frames(self) -> int:
+        """T."""
+        return len(self.hand_distance)
+
+    def required(self, clearance: float) -> np.ndarray:
+        """Per frame the clearance the robot must keep (m), NaN where the operator's hand touches the object."""
+        need = np.minimum(float(clearance), self.hand_distance)
+        return np.where(self.hand_distance > 0, need, np.nan)
+
+    def moved(self, rot: np.ndarray, pos: np.ndarray) -> ObjectTrack:
+        """The track with every body pose mapped by p -> rot[t] p + pos[t] (rot (T, 3, 3) or (3, 3), pos (T, 3) or (3,))."""
+        rot = np.broadcast_to(rot, (self.n_frames, 3, 3))
+        pos = np.broadcast_to(pos, (self.n_frames, 3))
+        return ObjectTrack(
+            self.bodies, self.geoms,
+            np.einsum("tij,tbj->tbi", rot, self.body_pos) + pos[:, None, :],
+            np.einsum("tij,tbjk->tbik", rot, self.body_rot),
+            self.hand_distance.copy(),
+        )
+
+
+def obstacle_geoms(model: mujoco.MjModel, geom_ids) -> tuple[tuple[str, ...], tuple[ObstacleGeom, ...]]:
+    """The bodies (names) and compiled geoms of ``geom_ids``, ready to be copied into another model."""
+    body_ids = sorted({int(model.geom_bodyid[g]) for g in geom_ids})
+    index = {b: k for k, b in enumerate(body_ids)}
+    geoms = []
+    for g in geom_ids:
+        vertices = None
+        if int(model.geom_type[g]) == int(mujoco.mjtGeom.mjGEOM_MESH):
+            mesh = int(model.geom_dataid[g])
+            start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+            vertices = model.mesh_vert[start : start + count].astype(float).copy()
+        geoms.append(ObstacleGeom(
+            body=index[int(model.geom_bodyid[g])], type=int(model.geom_type[g]),
+            size=tuple(map(float, model.geom_size[g])), pos=tuple(map(float, model.geom_pos[g])),
+            quat=tuple(map(float, model.geom_quat[g])), vertices=vertices,
+        ))
+    return tuple(model.body(b).name for b in body_ids), tuple(geoms)
+
+
+def add_obstacles(spec: mujoco.MjSpec, n_bodies: int, geoms, margin: float) -> list[str]:
+    """Add mocap bodies carrying copies of ``geoms`` to ``spec`` (robot geoms made to collide with them only); their names."""
+    for geom in spec.geoms:
+        if geom.contype or geom.conaffinity:
+            geom.contype, geom.conaffinity, geom.margin = 0, ROBOT_AFFINITY, 0.0
+    names = []
+    for b in range(n_bodies):
+        body = spec.worldbody.add_body(name=f"clearance_obstacle_{b}", mocap=True)
+        names.append(body.name)
+        for k, g in enumerate(geom for geom in geoms if geom.body == b):
+            copy = body.add_geom(
+                name=f"clearance_obstacle_{b}_{k}", type=mujoco.mjtGeom(g.type), size=list(g.size),
+                pos=list(g.pos), quat=list(g.quat), contype=OBSTACLE_TYPE, conaffinity=0, margin=float(margin),
+                group=5,
+            )
+            if g.vertices is not None:
+                mesh = spec.add_mesh(name=f"clearance_obstacle_{b}_{k}_mesh", uservert=g.vertices.ravel().tolist())
+                copy.meshname = mesh.name
+    return names
+
+
+def hand_object_distance(
+    model: mujoco.MjModel, data: mujoco.MjData, hand_geoms: np.ndarray, object_geoms: np.ndarray, cap: float = DISTANCE_CAP
+) -> float:
+    """Smallest signed distance (m) between two geom sets at ``data``'s positions, ``cap`` when none is closer.
+
+    Runs MuJoCo's collision detection with the object's margins raised to ``cap``
+    (put back before returning); ``data``'s contacts are overwritten.
+    """
+    saved = model.geom_margin[object_geoms].copy()
+    try:
+        model.geom_margin[object_geoms] = cap
+        mujoco.mj_collision(model, data)
+    finally:
+        model.geom_margin[object_geoms] = saved
+    contacts = data.contact[: data.ncon]
+    if not len(contacts):
+        return float(cap)
+    g1, g2 = contacts.geom1, contacts.geom2
+    hand, obj = np.isin(g1, hand_geoms), np.isin(g2, object_geoms)
+    pairs = (hand & obj) | (np.isin(g2, hand_geoms) & np.isin(g1, object_geoms))
+    if not pairs.any():
+        return float(cap)
+    return float(min(cap, contacts.dist[pairs].min()))
