@@ -278,3 +278,13 @@ def test_corrupt_episode_fails_alone_and_the_cli_reports(recorded, tmp_path, cap
         assert row[key] is not None
     assert summary["datasets"] and (out / "report.json").exists()
     assert main(["translate", str(demos), "--hands", "nohand", "--out", str(out)]) == 2
+    # A hand's retarget config from YAML replaces its default (here: a scale no hand would want).
+    yaml_path = tmp_path / "allegro.yaml"
+    yaml_path.write_text("hand: allegro\nscale: 2.0\n")
+    args = ["translate", str(demos), "--hands", "allegro", "--out", str(tmp_path / "out2"), "--json",
+            "--workers", "1", "--no-datasets", "--keep-failed"]
+    assert main([*args, "--retarget-config", str(yaml_path)]) == 0
+    scaled = json.loads(capsys.readouterr().out)["hands"]["allegro"]
+    assert scaled["mean_keypoint_error_mm"] > row["mean_keypoint_error_mm"] + 5.0
+    yaml_path.write_text("hand: svh\n")
+    assert main([*args, "--retarget-config", str(yaml_path)]) == 2  # a config for a hand not translated

@@ -26,6 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--cutoff-hz", type=float, default=5.0, help="low-pass cutoff of the joint trajectories (0: off)")
     p.add_argument("--no-feedforward", action="store_true",
                    help="PD targets = next pose, without the inverse-dynamics force")
+    p.add_argument("--retarget-config", type=Path, action="append", default=[], metavar="YAML",
+                   help="a RetargetConfig YAML for the hand it names (repeatable); replaces that hand's default")
     p.add_argument("--no-datasets", action="store_true", help="report only, write no datasets")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_translate)
@@ -33,7 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _translate(args: argparse.Namespace) -> int:
     from manyhands.retarget.actions import ActionConfig
-    from manyhands.retarget.translate import TranslateConfig, translate_folder
+    from manyhands.retarget.config import RetargetConfig
+    from manyhands.retarget.translate import TranslateConfig, default_retarget_configs, translate_folder
     from manyhands.robots.registry import list_hands
 
     if not args.demo_dir.is_dir():
@@ -42,9 +45,15 @@ def _translate(args: argparse.Namespace) -> int:
     unknown = [h for h in hands if h not in list_hands()]
     if not hands or unknown:
         raise ValueError(f"unknown hand(s) {unknown or hands}; registered: {', '.join(list_hands())}")
+    retarget = default_retarget_configs()
+    for path in args.retarget_config:
+        loaded = RetargetConfig.from_yaml(path)
+        if loaded.hand not in hands:
+            raise ValueError(f"{path}: a config for hand {loaded.hand!r}, which --hands does not list")
+        retarget[loaded.hand] = loaded
     config = TranslateConfig(
         actions=ActionConfig(cutoff_hz=args.cutoff_hz, feedforward=not args.no_feedforward),
-        keep_failed=args.keep_failed, include_failed_sources=args.include_failed_sources,
+        retarget=retarget, keep_failed=args.keep_failed, include_failed_sources=args.include_failed_sources,
         finger_pose=args.finger_pose,
     )
     args.out.mkdir(parents=True, exist_ok=True)

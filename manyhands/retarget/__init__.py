@@ -14,6 +14,7 @@ Online (live teleoperation from MediaPipe landmarks)::
     q_fingers = retargeter.retarget(landmarks)  # (21, 3) -> (20,), couplings applied
 """
 
+from manyhands.retarget.clearance import ObjectTrack, ObstacleGeom
 from manyhands.retarget.config import MODES, RetargetConfig
 from manyhands.retarget.kinematics import HandKinematics
 from manyhands.retarget.online import OnlineFrame, OnlineRetargeter
@@ -37,6 +38,8 @@ __all__ = [
     "FrameSolution",
     "HandKinematics",
     "KeypointProblem",
+    "ObjectTrack",
+    "ObstacleGeom",
     "OnlineFrame",
     "OnlineRetargeter",
     "RetargetConfig",

@@ -31,6 +31,13 @@ body frame *is* the human wrist frame) shifted so the robot's palm centre lands
 plus ``config.palm_offset`` lands on the source palm centre; an arm-mounted hand gets
 that root pose through damped least-squares IK of its 6 arm joints, warm-started
 frame to frame. The fingers are then solved in the root frame.
+
+Two optional terms (offline): root slack (``config.root_slack``) adds the flying
+root's three translations to x, within a box about the wrist-anchored position and
+with a quadratic cost, for hands whose fingers cannot curl as far as a person's;
+object clearance (``config.clearance`` with an :class:`ObjectTrack`) penalizes
+robot-object distances below what the operator's hand kept
+(:mod:`manyhands.retarget.clearance`).
 """
 
 from __future__ import annotations
