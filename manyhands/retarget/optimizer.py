@@ -168,6 +168,7 @@ class KeypointProblem:
         self.x_rest = kin.default_free()
         self.prior = np.zeros(kin.n_free)
         self.prior[[kin.free_names.index(n) for n in kin.slide_names]] = float(slack_weight)
+        self._prior_hess = np.diag(self.prior) if self.prior.any() else None  # None: no slack, nothing to add
         # Object clearance (kinematics built with obstacles): the clearance the current
         # frame asks for (m; None: no term), set by the caller with the obstacle poses.
         self.clearance_weight = float(clearance_weight)
@@ -188,6 +189,8 @@ class KeypointProblem:
         return self._sqrt_w if weights is None else np.repeat(np.sqrt(np.asarray(weights, dtype=float)), 3)
 
     def _prior_cost(self, x: np.ndarray) -> float:
+        if self._prior_hess is None:
+            return 0.0
         e = x - self.x_rest
         return float(self.prior @ (e * e))
 
@@ -277,7 +280,7 @@ class KeypointProblem:
         x = kin.clip(np.asarray(x0, dtype=float))
         r = self._residual(x, target, sw)
         d = x - xp
-        prior, x_rest = self.prior, self.x_rest
+        prior, x_rest, prior_hess = self.prior, self.x_rest, self._prior_hess
         cost = float(r @ r) + alpha * float(d @ smooth @ d) + self._prior_cost(x) + self._clearance_cost()
         # The damping carries over from the last frame: successive frames are alike,
         # and a nearly flat direction (a finger whose keypoints barely move with one
@@ -290,8 +293,10 @@ class KeypointProblem:
                 break
             iterations += 1
             jac = sw[:, None] * (self.select @ kin.jacobian())  # state is at x
-            grad = jac.T @ r + alpha * (smooth @ d) + prior * (x - x_rest)  # half the gradient (GN's normal equations)
-            hess = jac.T @ jac + alpha * smooth + np.diag(prior)
+            grad = jac.T @ r + alpha * (smooth @ d)  # half the gradient, as GN's normal equations use
+            hess = jac.T @ jac + alpha * smooth
+            if prior_hess is not None:
+                grad, hess = grad + prior * (x - x_rest), hess + prior_hess
             terms = self._clearance_terms()  # the state is still at x
             if terms is not None:
                 grad, hess = grad + terms[0], hess + terms[1]
