@@ -62,6 +62,7 @@ class HandKinematics:
         # obstacles = (number of bodies, geoms, margin): mocap copies of an object
         # beside the hand, for the clearance rows (see manyhands.retarget.clearance).
         self.obstacle_mocap = np.zeros(0, dtype=int)
+        self._moves, self._collided_at = 0, -1  # state changes so far; the one the contacts are of
         if obstacles is None:
             self.model = hand.compile()
         else:
@@ -151,6 +152,7 @@ class HandKinematics:
         """Put the private state back at the model's qpos0."""
         self.data.qpos[:] = self.model.qpos0
         mujoco.mj_kinematics(self.model, self.data)
+        self._moves += 1
 
     def full(self, x: np.ndarray) -> np.ndarray:
         """Free vector(s) (..., n_free) -> full joint vector(s) (..., n_joints), couplings applied."""
@@ -172,6 +174,7 @@ class HandKinematics:
         """World positions (K, 3) of the sites at free vector ``x`` (also updates the private state)."""
         self.data.qpos[self.qpos_adr] = self.expand @ x + self.offset
         mujoco.mj_kinematics(self.model, self.data)
+        self._moves += 1
         return self.data.site_xpos[self.site_ids]
 
     def jacobian(self) -> np.ndarray:
@@ -188,12 +191,17 @@ class HandKinematics:
             self.data.mocap_pos[mocap] = pos[k]
             mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot[k]).ravel())
             self.data.mocap_quat[mocap] = quat
+        self._moves += 1
 
     def obstacle_distances(self, required: float, jacobian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
         """Signed distances (n,) of the robot-obstacle contacts closer than ``required`` at the state of the last
         :meth:`positions` call, and with ``jacobian`` their gradients over x (n, n_free)."""
         m, d = self.model, self.data
-        mujoco.mj_collision(m, d)
+        # A solver asks twice at one state (the cost of an accepted step, then its
+        # Gauss-Newton rows): the contacts of an unmoved state are still good.
+        if self._collided_at != self._moves:
+            mujoco.mj_collision(m, d)
+            self._collided_at = self._moves
         if d.ncon == 0:
             return np.zeros(0), (np.zeros((0, self.n_free)) if jacobian else None)
         contacts = d.contact

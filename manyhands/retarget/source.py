@@ -259,7 +259,7 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
         body_pos[t], body_rot[t] = data.xpos[body_ids], data.xmat[body_ids].reshape(-1, 3, 3)
         if finger_pose == "target":
             data.qpos[finger_qpos] = data.ctrl[finger_act]  # ctrl is part of the state: the targets
-        mujoco.mj_kinematics(model, data)  # positions only: all the keypoints need
+            mujoco.mj_kinematics(model, data)  # positions only: all the keypoints need
         sites[t] = data.site_xpos[site_ids]
         wrist_pos[t] = data.xpos[root_id]
         wrist_rot[t] = data.xmat[root_id].reshape(3, 3)
