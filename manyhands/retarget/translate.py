@@ -53,8 +53,9 @@ def default_retarget_configs() -> dict[str, Any]:
     SVH: its fingers cannot curl as far as a person's (proximal joints stop at
     46 degrees), so with its root pinned to the wrist the curled fingertips end
     short of the operator's and the can slips out; a root slack of 4 cm lets the
-    palm move in on the grasp (about 2 cm, a few mm on the approach). Its long
-    thumb sweeps through the can on the approach unless kept 2 cm clear of it.
+    palm move in on the grasp (median shift about 3 cm while holding the can,
+    about 1.3 cm on the approach, over 8 soup-can demos). Its long thumb sweeps
+    through the can on the approach unless kept 2 cm clear of it.
     """
     from manyhands.retarget.config import RetargetConfig
 
