@@ -3,7 +3,8 @@
 Two runs of the real live loop (:class:`manyhands.teleop.session.TeleopSession`):
 
 * ``video``: a 720p video this script makes (a drawn open hand that MediaPipe
-  detects, held still for calibration, then moving), read by the video source,
+  detects, held still for calibration, then moving), read by the video source
+  (decoded on the loop's thread, not ahead in the background),
   detected by MediaPipe, then fitting, confidence PD and simulation, and the
   operator view composed headless;
 * ``operator``: the scripted operator (landmarks straight from the synthetic
@@ -13,8 +14,9 @@ Stages: detection, fitting (pose fit + wrist pose + confidence), control_sim (th
 control steps of one 40 ms frame, with the recorder), view (composed with the
 env's default "fast" render quality); ``after_detection`` = fitting + control_sim
 of each frame; ``pipeline`` = all but camera and view.
-Floors (issue 4): pipeline p95 <= 30 ms; stages after detection <= 5 ms; peak
-memory <= 1.5 GB.
+Each run has a process of its own (a live loop is one or the other); peak memory
+is the larger of the two. Floors (issue 4): pipeline p95 <= 30 ms; stages after
+detection <= 5 ms; peak memory <= 1.5 GB.
 
     MUJOCO_GL=egl python benchmarks/teleop_latency.py --json
 """
@@ -25,6 +27,8 @@ import argparse
 import json
 import os
 import resource
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -71,7 +75,7 @@ def run_video(episodes: int, hand_model: Path | None, workdir: Path) -> dict:
     """The loop on a 720p video through MediaPipe."""
     from manyhands.perception.detector import make_detector
     from manyhands.perception.hand_model_file import fetch_hand_model
-    from manyhands.perception.sources import open_source
+    from manyhands.perception.sources.opencv import VideoFileSource
     from manyhands.teleop.session import TeleopSession
 
     env = gym.make("manyhands/Relocate-v0", object="tomato_soup_can", hand="customized",
@@ -81,7 +85,10 @@ def run_video(episodes: int, hand_model: Path | None, workdir: Path) -> dict:
     model = hand_model or fetch_hand_model(source="wheel",
                                            wheel=os.environ.get("MANYHANDS_MEDIAPIPE_WHEEL") or None)[0]
     detector = make_detector(model, hand="any")
-    session = TeleopSession(env, open_source(f"video:{video}"), detector=detector, out_dir=workdir / "video",
+    # One decoder thread: the file decodes inside read(), as a camera delivers frames; FFmpeg's
+    # frame threads would otherwise decode ahead on both cores while the stages are timed.
+    source = VideoFileSource(video, decode_threads=1)
+    session = TeleopSession(env, source, detector=detector, out_dir=workdir / "video",
                             sink=ComposeOnlySink(), env_id="manyhands/Relocate-v0")
     session.calibrate()
     for k in range(episodes):
@@ -107,18 +114,38 @@ def run_operator(episodes: int, workdir: Path) -> dict:
     return session.timer.summary()
 
 
+def run_in_child(run: str, args: argparse.Namespace) -> dict:
+    """One run in a fresh process: its summary and that process's peak memory.
+
+    A live loop is either kind, never both; run after the video run in the same
+    process, the operator run's control steps took half as long again (median).
+    """
+    command = [sys.executable, __file__, "--only", run, "--episodes", str(args.episodes)]
+    if args.hand_model is not None:
+        command += ["--hand-model", str(args.hand_model)]
+    done = subprocess.run(command, check=True, capture_output=True, text=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
-    """Run both benchmarks and print the JSON report."""
+    """Run both benchmarks (each in its own process) and print the JSON report."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=2)
     parser.add_argument("--hand-model", type=Path)
     parser.add_argument("--json", action="store_true", help="print only the JSON")
+    parser.add_argument("--only", choices=("video", "operator"), help=argparse.SUPPRESS)
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        workdir = Path(tmp)
-        video = run_video(args.episodes, args.hand_model, workdir)
-        operator = run_operator(args.episodes, workdir)
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    if args.only:
+        with tempfile.TemporaryDirectory() as tmp:
+            run = run_video if args.only == "video" else run_operator
+            summary = run(args.episodes, args.hand_model, Path(tmp)) if args.only == "video" else run(
+                args.episodes, Path(tmp))
+        summary["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        print(json.dumps(summary))
+        return
+    video = run_in_child("video", args)
+    operator = run_in_child("operator", args)
+    peak_mb = max(video.pop("peak_memory_mb"), operator.pop("peak_memory_mb"))
     report = {
         "video_720p": video,
         "scripted_operator": operator,

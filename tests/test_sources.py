@@ -75,6 +75,20 @@ def test_video_file_source(tmp_path: Path) -> None:
     np.testing.assert_array_equal(frame.intrinsics, k)
 
 
+def test_video_file_source_decodes_on_the_reading_thread(tmp_path: Path) -> None:
+    path = _write_video(tmp_path / "clip.avi")
+    with VideoFileSource(path) as default:
+        expected = [f.rgb for f in default]
+    with VideoFileSource(path, decode_threads=1) as single:
+        assert single._capture.get(cv2.CAP_PROP_N_THREADS) == 1
+        got = [f.rgb for f in single]
+    assert len(got) == len(expected) == 12
+    for a, b in zip(got, expected):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="decode_threads"):
+        VideoFileSource(path, decode_threads=0)
+
+
 def test_video_file_errors(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         VideoFileSource(tmp_path / "absent.mp4").open()

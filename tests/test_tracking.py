@@ -115,6 +115,12 @@ def test_pnp_recovers_wrist_without_depth():
     pos, _, rms = wrist_from_pnp(frame.image[:, :2], frame.intrinsics, wrist_frame, rot_true @ _tilt(0.2))
     assert np.linalg.norm(pos - cam[0]) < 0.005
     assert rms < 1.0
+    # A guess that puts the hand behind the camera has no reprojection to refine: it comes back as given.
+    behind = np.array([0.0, 0.0, -0.5])
+    pos, rot, rms = wrist_from_pnp(frame.image[:, :2], frame.intrinsics, wrist_frame, rot_true, behind)
+    np.testing.assert_array_equal(pos, behind)
+    np.testing.assert_array_equal(rot, rot_true)
+    assert rms == np.inf
 
 
 def _tilt(angle):

@@ -193,9 +193,15 @@ class EpisodeWriter:
         """Add one step (every required field; shapes as in STEP_FIELDS and as in earlier steps)."""
         if self._closed:
             raise ValueError(f"{self.path}: the episode is already closed")
+        if self._rows.specs:
+            # The first step fixed every field's shape and dtype; the row appender holds
+            # later steps to them (a live loop appends every control step).
+            self._rows.append(step)
+            return
         missing = [name for name in REQUIRED_STEP_FIELDS if name not in step]
         if missing:
             raise ValueError(f"step {self.n_steps} lacks required field(s) {', '.join(missing)}")
+        row = dict(step)
         for name, (shape, kind, _) in STEP_FIELDS.items():
             value = np.asarray(step[name])
             if shape is not None and value.shape != shape:
@@ -204,10 +210,8 @@ class EpisodeWriter:
                 raise ValueError(f"step {self.n_steps}: {name!r} must be a vector, got shape {value.shape}")
             if kind == "b" and value.dtype.kind not in "bi":
                 raise ValueError(f"step {self.n_steps}: {name!r} must be a boolean, got {value.dtype}")
-        # Required fields get fixed dtypes so every episode file reads alike.
-        row = dict(step)
-        for name, (_, kind, _) in STEP_FIELDS.items():
-            row[name] = np.asarray(step[name], dtype=np.float64 if kind == "f" else bool)
+            # Required fields get fixed dtypes so every episode file reads alike.
+            row[name] = value.astype(np.float64 if kind == "f" else bool)
         self._rows.append(row)
 
     def flush(self) -> None:

@@ -10,7 +10,8 @@ image landmarks) of a right hand; mirror a left hand with :func:`mirror_left`.
   while their aligned positions change one for one.
 * :func:`fit_pose` places the wrist by Kabsch alignment of the palm points, guesses
   every finger's angles from its bone directions, then runs a few damped
-  Gauss-Newton steps over all fingers of all frames at once. Given the wrist the
+  Gauss-Newton steps over all fingers of all frames (compiled,
+  :mod:`manyhands.hand.chain_solver`). Given the wrist the
   five fingers are independent, so each step solves (frames x 5) 9x9 systems
   with analytic Jacobians; joint limits are box constraints (active set plus
   projection). Twist and the sideways play of the hinge joints are barely
@@ -25,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from manyhands.hand.chain_solver import chain_landmarks, solve_chains
 from manyhands.hand.limits import PASSIVE_SIGMA, POSE_LOWER, POSE_UPPER
 from manyhands.hand.shape import N_SHAPE, SHAPE_BASIS, SHAPE_MEAN, HandShape, RestSkeleton, rest_skeleton
 from manyhands.hand.skeleton import (
@@ -259,9 +261,6 @@ class PoseFit:
 # Per-finger bounds (5, 9) in (joint, dof) order.
 _LOWER = POSE_LOWER.reshape(5, 9)
 _UPPER = POSE_UPPER.reshape(5, 9)
-# Landmark m (1..3 after the base) moves with joint k iff k < m.
-_JAC_MASK = (np.arange(3)[:, None] >= np.arange(3)[None, :]).astype(float)[:, :, None, None]
-_EYE9 = np.eye(9)
 # The thumb's CMC twist (its pronation in opposition) spans 70 degrees and a
 # nearly straight thumb leaves it ambiguous: besides the twist-free guess the
 # thumb also starts from these twists and keeps the best local optimum.
@@ -311,6 +310,11 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def _dense(a, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    """``a`` (broadcast to ``shape``) as C-ordered float64: the compiled kernels then see one signature."""
+    return np.ascontiguousarray(a if shape is None else np.broadcast_to(a, shape), dtype=float)
+
+
 class _Chains:
     """Finger chains of one skeleton, evaluated in the wrist frame.
 
@@ -320,58 +324,23 @@ class _Chains:
 
     def __init__(self, skeleton: RestSkeleton, fingers: np.ndarray, prior: np.ndarray) -> None:
         self.fingers = np.asarray(fingers)
-        self.base_offsets = skeleton.base_offsets[self.fingers]  # (C, 3)
-        self.base_rotations = skeleton.base_rotations[self.fingers]  # (C, 3, 3)
-        self.lengths = skeleton.segment_lengths[self.fingers][..., None]  # (C, 3, 1)
-        self.lower = _LOWER[self.fingers]  # (C, 9)
-        self.upper = _UPPER[self.fingers]
+        self.base_offsets = _dense(skeleton.base_offsets[self.fingers])  # (C, 3)
+        self.base_rotations = _dense(skeleton.base_rotations[self.fingers])  # (C, 3, 3)
+        self.lengths = _dense(skeleton.segment_lengths[self.fingers])  # (C, 3)
+        self.lower = _dense(_LOWER[self.fingers])  # (C, 9)
+        self.upper = _dense(_UPPER[self.fingers])
         self.prior = prior[self.fingers]  # (C, 9), or (N, C, 9) per frame: quadratic weights
         self.center: np.ndarray | float = 0.0  # where the prior pulls, (N, C, 9) or 0
 
-    def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Angles (N, C, 9) -> landmarks (N, C, 4, 3) and frames (N, C, 4, 3, 3).
-
-        ``frames[:, :, 0]`` is the base joint's rest frame, ``frames[:, :, k + 1]``
-        the frame after joint k; landmark k + 1 lies along its x axis.
-        """
-        n, c = x.shape[:2]
-        local = _local_rotations(x.reshape(n, c, 3, 3))
-        positions = np.empty((n, c, 4, 3))
-        frames = np.empty((n, c, 4, 3, 3))
-        positions[:, :, 0] = self.base_offsets
-        frames[:, :, 0] = self.base_rotations
-        for k in range(3):
-            np.matmul(frames[:, :, k], local[:, :, k], out=frames[:, :, k + 1])
-        np.add.accumulate(frames[:, :, 1:, :, 0] * self.lengths, axis=2, out=positions[:, :, 1:])
-        positions[:, :, 1:] += self.base_offsets[:, None]
-        return positions, frames
+    def evaluate(self, x: np.ndarray) -> np.ndarray:
+        """Angles (N, C, 9) -> landmarks (N, C, 4, 3), the base joint's first."""
+        return chain_landmarks(_dense(x), self.base_offsets, self.base_rotations, self.lengths)
 
     def cost(self, x: np.ndarray, positions: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """Squared landmark error plus the prior, (N, C), in metres squared."""
         r = (positions[:, :, 1:] - targets).reshape(x.shape)
         dx = x - self.center
         return np.einsum("ncr,ncr->nc", r, r) + np.sum(self.prior * dx * dx, axis=-1)
-
-
-def _jacobian(x: np.ndarray, positions: np.ndarray, frames: np.ndarray) -> np.ndarray:
-    """d landmark / d angle, (N, C, 9, 9): rows (landmark 1..3, xyz), columns (joint, dof)."""
-    n, c = positions.shape[:2]
-    parents = frames[:, :, :3]  # (N, C, k, 3, 3)
-    abd = x[..., 0::3, None]  # (N, C, k, 1)
-    # Hinge axes of joint k: abduction about the parent's z, flexion about the
-    # parent's y turned by the abduction, twist about the joint's own x.
-    axes = np.stack(
-        (
-            parents[..., :, 2],
-            parents[..., :, 1] * np.cos(abd) - parents[..., :, 0] * np.sin(abd),
-            frames[:, :, 1:, :, 0],
-        ),
-        axis=-2,
-    )[:, :, None]  # (N, C, 1, k, d, 3)
-    lever = (positions[:, :, 1:, None, :] - positions[:, :, None, :3, :])[:, :, :, :, None, :]
-    cross = _cross(axes, lever)  # (N, C, m, k, d, xyz)
-    cross *= _JAC_MASK
-    return cross.transpose(0, 1, 2, 5, 3, 4).reshape(n, c, 9, 9)
 
 
 def _initial_guess(local: np.ndarray, chains: _Chains, base_twist: np.ndarray) -> np.ndarray:
@@ -441,67 +410,20 @@ def _prior_weights(keypoint_sigma: float, prior_scale: float) -> np.ndarray:
     return (w * keypoint_sigma**2).reshape(5, 9)
 
 
-def _constrained_step(
-    hess: np.ndarray, grad: np.ndarray, fixed: np.ndarray, pinned: np.ndarray
-) -> np.ndarray:
-    """Newton step (..., 9) with the ``fixed`` DoFs moved by ``pinned`` and the rest solved for."""
-    free = ~fixed
-    rhs = -(grad + np.einsum("...ij,...j->...i", hess, pinned)) * free
-    reduced = hess * (free[..., :, None] & free[..., None, :]) + fixed[..., None] * _EYE9
-    return np.linalg.solve(reduced, rhs[..., None])[..., 0] + pinned
-
-
 def _lm(
     x: np.ndarray, targets: np.ndarray, chains: _Chains, iterations: int, rtol: float = 1e-2
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Damped Gauss-Newton with box limits on every chain of every frame.
+    """Damped Gauss-Newton with box limits on every chain of every frame (:mod:`.chain_solver`).
 
     ``x`` (N, C, 9) start, ``targets`` (N, C, 3, 3) landmarks after each base joint.
     Returns the angles, their landmarks (N, C, 4, 3) and costs (N, C).
     """
     n, c = x.shape[:2]
-    lower, upper, prior = chains.lower, chains.upper, chains.prior
-    positions, frames = chains.evaluate(x)
-    cost = chains.cost(x, positions, targets)
-    damping = np.full((n, c, 1), 1e-3)
-    for _ in range(iterations):
-        jac = _jacobian(x, positions, frames)
-        r = (positions[:, :, 1:] - targets).reshape(n, c, 9)
-        grad = np.einsum("ncrd,ncr->ncd", jac, r) + prior * (x - chains.center)
-        hess = jac.swapaxes(-1, -2) @ jac
-        diag = np.einsum("ncii->nci", hess) + prior
-        hess += (prior + damping * diag)[..., None] * _EYE9
-        # Active set: a DoF on a bound whose descent points outward stays put.
-        fixed = ((x <= lower + 1e-9) & (grad > 0)) | ((x >= upper - 1e-9) & (grad < 0))
-        if fixed.any():
-            step = _constrained_step(hess, grad, fixed, np.zeros_like(x))
-        else:
-            step = np.linalg.solve(hess, -grad[..., None])[..., 0]
-        # DoFs the step drives through a bound stop there; the others re-solve.
-        target = x + step
-        clipped = (target < lower) | (target > upper)
-        if clipped.any():
-            pinned = np.minimum(np.maximum(target, lower), upper) - x
-            step = _constrained_step(hess, grad, fixed | clipped, np.where(clipped, pinned, 0.0))
-        # Done when no chain's quadratic model promises a relative gain over rtol
-        # (the damped step's promise, scaled back up by the damping).
-        promise = -0.5 * np.einsum("ncd,ncd->nc", grad, step) * (1.0 + damping[..., 0])
-        if np.all(promise <= rtol * cost + 1e-12):
-            break
-        candidate = np.minimum(np.maximum(x + step, lower), upper)
-        c_pos, c_frames = chains.evaluate(candidate)
-        c_cost = chains.cost(candidate, c_pos, targets)
-        better = c_cost < cost
-        if better.all():
-            x, positions, frames, cost = candidate, c_pos, c_frames, c_cost
-            damping = np.maximum(damping * 0.2, 1e-7)
-        else:
-            x = np.where(better[..., None], candidate, x)
-            positions = np.where(better[..., None, None], c_pos, positions)
-            frames = np.where(better[..., None, None, None], c_frames, frames)
-            cost = np.where(better, c_cost, cost)
-            damping = np.clip(np.where(better[..., None], damping * 0.2, damping * 10.0), 1e-7, 1e7)
-    return x, positions, cost
+    return solve_chains(
+        _dense(x), _dense(targets), chains.base_offsets, chains.base_rotations, chains.lengths, chains.lower,
+        chains.upper, _dense(chains.prior, (n, c, 9)), _dense(chains.center, (n, c, 9)), int(iterations),
+        float(rtol),
+    )
 
 
 def fit_pose(
@@ -631,12 +553,12 @@ def _warm_or_guess(
     live stream, and the costlier half of a cold start).
     """
     targets = local[:, _FINGER_IDX[chains.fingers, 1:]]
-    positions, _ = chains.evaluate(warm)
+    positions = chains.evaluate(warm)
     r = positions[:, :, 1:] - targets
     if np.all(usable & (np.einsum("ncmi,ncmi->nc", r, r) <= 3.0 * good_rms**2)):
         return warm
     guess = _initial_guess(local, chains, np.zeros(chains.fingers.size))
-    cost_guess = chains.cost(guess, chains.evaluate(guess)[0], targets)
+    cost_guess = chains.cost(guess, chains.evaluate(guess), targets)
     keep = usable & (chains.cost(warm, positions, targets) <= cost_guess)
     return np.where(keep[..., None], warm, guess)
 

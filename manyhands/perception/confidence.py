@@ -31,18 +31,27 @@ DEFAULT_SIGMA = 0.2  # per shape parameter, in standard deviations (DESIGN.md §
 _PEAK = 1.0 / (DEFAULT_SIGMA * np.sqrt(2.0 * np.pi))
 
 
+def _distance_pairs() -> tuple[np.ndarray, np.ndarray]:
+    """Landmark index pairs of :func:`observed_distances`, in its order."""
+    pairs = [(chain[k], chain[k + 1]) for chain in FINGER_LANDMARKS for k in range(3)]
+    pairs += [(WRIST, base) for base in BASE_LANDMARKS]
+    pairs += [(BASE_LANDMARKS[a], BASE_LANDMARKS[b]) for a, b in _PALM_PAIRS]
+    first, second = np.array(pairs).T
+    return first, second
+
+
+_PAIR_FIRST, _PAIR_SECOND = _distance_pairs()
+
+
 def observed_distances(keypoints: np.ndarray) -> np.ndarray:
-    """Pose-invariant distances of a frame (..., 21, 3) -> (..., 24) metres."""
+    """Pose-invariant distances of a frame (..., 21, 3) -> (..., 24) metres.
+
+    Phalanx lengths (finger-major, proximal to distal), wrist to each base joint,
+    then neighbouring base joints.
+    """
     kp = np.asarray(keypoints, dtype=float)
-    parts = []
-    for chain in FINGER_LANDMARKS:
-        for k in range(3):
-            parts.append(np.linalg.norm(kp[..., chain[k + 1], :] - kp[..., chain[k], :], axis=-1))
-    for base in BASE_LANDMARKS:
-        parts.append(np.linalg.norm(kp[..., base, :] - kp[..., WRIST, :], axis=-1))
-    for a, b in _PALM_PAIRS:
-        parts.append(np.linalg.norm(kp[..., BASE_LANDMARKS[a], :] - kp[..., BASE_LANDMARKS[b], :], axis=-1))
-    return np.stack(parts, axis=-1)
+    diff = kp[..., _PAIR_SECOND, :] - kp[..., _PAIR_FIRST, :]
+    return np.sqrt(np.einsum("...i,...i->...", diff, diff))
 
 
 def _model_distances_and_jacobian(betas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

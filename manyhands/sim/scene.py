@@ -46,6 +46,10 @@ class PhysicsOptions:
     # scenes; the warm start's extra cost evaluation per substep did not pay for
     # itself (5-7 % slower steps, same solution within the solver tolerance).
     warmstart: bool = False
+    # MuJoCo's "auto" picks dense constraint Jacobians below 60 DoFs, but the
+    # 57-DoF customized hand's rows are mostly zeros: sparse steps it 15 % faster
+    # at the median and twice as fast in contact-rich steps (same solution).
+    jacobian: mujoco.mjtJacobian = mujoco.mjtJacobian.mjJAC_SPARSE
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -113,6 +117,7 @@ def new_scene(
     opt.iterations = physics.iterations
     opt.ls_iterations = physics.ls_iterations
     opt.noslip_iterations = 0
+    opt.jacobian = physics.jacobian
     if not physics.warmstart:
         opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_WARMSTART)
     spec.compiler.autolimits = True

@@ -127,11 +127,24 @@ class WebcamSource(FrameSource):
 
 
 class VideoFileSource(FrameSource):
-    """Frames of a video file; timestamp of frame i is ``i / fps`` (the file's rate unless ``fps`` is given)."""
+    """Frames of a video file; timestamp of frame i is ``i / fps`` (the file's rate unless ``fps`` is given).
 
-    def __init__(self, path: str | Path, fps: float | None = None, intrinsics: np.ndarray | None = None) -> None:
+    ``decode_threads``: the decoder's threads (None: OpenCV's choice, one per
+    core). With more than one, FFmpeg decodes the next frames in the background
+    while the caller works on this one; 1 decodes each frame inside ``read()``,
+    as a camera hands frames over, so the stages after it have the cores to
+    themselves (what a latency measurement wants).
+    """
+
+    def __init__(
+        self, path: str | Path, fps: float | None = None, intrinsics: np.ndarray | None = None,
+        decode_threads: int | None = None,
+    ) -> None:
         super().__init__()
+        if decode_threads is not None and decode_threads < 1:
+            raise ValueError(f"decode_threads must be at least 1, got {decode_threads}")
         self.path = Path(path)
+        self.decode_threads = decode_threads
         self._fps_override = fps
         self._fps: float | None = fps
         self._intrinsics = _as_intrinsics(intrinsics)
@@ -153,7 +166,8 @@ class VideoFileSource(FrameSource):
         if not self.path.is_file():
             raise FileNotFoundError(f"no video file at {self.path}")
         cv2 = _cv2()
-        capture = cv2.VideoCapture(str(self.path))
+        params = [] if self.decode_threads is None else [cv2.CAP_PROP_N_THREADS, int(self.decode_threads)]
+        capture = cv2.VideoCapture(str(self.path), cv2.CAP_ANY, params)
         if not capture.isOpened():
             capture.release()
             raise ValueError(f"OpenCV cannot decode {self.path} (not a video, or an unsupported codec)")
