@@ -404,3 +404,69 @@ def test_shape_from_betas_and_skeleton_agree():
     a = fit_pose(kp, betas)
     b = fit_pose(kp, skeleton)
     np.testing.assert_allclose(a.pose, b.pose)
+
+
+# ---------------------------------------------------------------- the compiled chain solver
+
+
+def _chain_inputs(rng: np.random.Generator, n: int):
+    """Chains of the mean hand's five fingers, and in-limit angles (n, 5, 9) for them."""
+    skeleton = rest_skeleton(np.zeros(N_SHAPE))
+    lower, upper = POSE_LOWER.reshape(5, 9), POSE_UPPER.reshape(5, 9)
+    # Writable C-ordered float64, as fit_pose passes them (one compiled signature).
+    geometry = tuple(np.require(a, float, ("C", "W")) for a in (
+        skeleton.base_offsets, skeleton.base_rotations, skeleton.segment_lengths, lower, upper))
+    angles = lower + rng.uniform(0.1, 0.9, (n, 5, 9)) * (upper - lower)
+    return skeleton, geometry, angles
+
+
+def test_chain_landmarks_match_forward_kinematics():
+    from manyhands.hand.chain_solver import chain_landmarks
+
+    skeleton, (offsets, rotations, lengths, _, _), angles = _chain_inputs(np.random.default_rng(0), 4)
+    positions = chain_landmarks(angles, offsets, rotations, lengths)
+    keypoints = forward_kinematics(skeleton, angles.reshape(4, 15, 3))
+    np.testing.assert_allclose(positions, keypoints[:, np.array(FINGER_LANDMARKS)], atol=1e-12)
+
+
+def test_chain_jacobian_matches_finite_differences():
+    from manyhands.hand.chain_solver import _chain_forward, _chain_jacobian
+
+    _, (offsets, rotations, lengths, _, _), angles = _chain_inputs(np.random.default_rng(1), 1)
+
+    def landmarks(x, finger):
+        positions, frames = np.empty((4, 3)), np.empty((4, 3, 3))
+        _chain_forward(x, offsets[finger], rotations[finger], lengths[finger], positions, frames)
+        return positions, frames
+
+    for finger in range(5):
+        x = angles[0, finger]
+        positions, frames = landmarks(x, finger)
+        jac = np.empty((9, 9))
+        _chain_jacobian(x, positions, frames, jac)
+        numeric = np.empty((9, 9))
+        for j in range(9):
+            dx = np.zeros(9)
+            dx[j] = 1e-6
+            numeric[:, j] = (landmarks(x + dx, finger)[0][1:] - landmarks(x - dx, finger)[0][1:]).ravel() / 2e-6
+        np.testing.assert_allclose(jac, numeric, atol=1e-8)
+
+
+def test_chain_solver_recovers_reachable_targets_and_keeps_limits():
+    from manyhands.hand.chain_solver import chain_landmarks, solve_chains
+
+    rng = np.random.default_rng(2)
+    _, (offsets, rotations, lengths, lower, upper), truth = _chain_inputs(rng, 6)
+    targets = np.ascontiguousarray(chain_landmarks(truth, offsets, rotations, lengths)[:, :, 1:])
+    start = np.clip(truth + rng.normal(0.0, 0.15, truth.shape), lower, upper)
+    prior = np.full(truth.shape, 1e-12)
+    x, positions, cost = solve_chains(start, targets, offsets, rotations, lengths, lower, upper, prior,
+                                      np.zeros_like(truth), 50, 1e-6)
+    assert np.abs(positions[:, :, 1:] - targets).max() < 1e-4  # metres
+    assert cost.max() < 1e-8
+    # Targets pulled far past the fingertips: every angle stays inside its box.
+    far = targets * 3.0
+    x, _, _ = solve_chains(start, far, offsets, rotations, lengths, lower, upper, prior, np.zeros_like(truth),
+                           20, 1e-6)
+    assert np.all(x >= lower - 1e-12) and np.all(x <= upper + 1e-12)
+    assert np.any(np.isclose(x, lower) | np.isclose(x, upper))  # some limit is active

@@ -123,6 +123,30 @@ def test_pnp_recovers_wrist_without_depth():
     assert rms == np.inf
 
 
+def test_pnp_fits_noisy_pixels_as_well_as_opencv():
+    import cv2
+
+    from manyhands.perception.wrist_pose import project
+
+    rng = np.random.default_rng(5)
+    camera = VirtualCamera.looking_down_at(np.zeros(3), has_depth=False)
+    for trial in range(5):
+        pose = random_pose(rng, None, 0.5)
+        kp = forward_kinematics(SKELETON, pose, rng.uniform(-0.05, 0.05, 3))
+        frame = synthesize_frame(kp, camera, 0.0, rng, DetectorNoise.none())
+        uv = frame.image[:, :2] + rng.normal(0.0, 2.0, (21, 2))  # pixels
+        wrist_frame = forward_kinematics(SKELETON, pose)
+        guess = camera.rotation.T @ _tilt(0.1)
+        pos, rot, rms = wrist_from_pnp(uv, frame.intrinsics, wrist_frame, guess)
+        np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-9)
+        rvec, _ = cv2.Rodrigues(guess)
+        _, rvec, tvec = cv2.solvePnP(wrist_frame, uv, frame.intrinsics, None, rvec,
+                                     np.asarray(pos, dtype=float).reshape(3, 1), useExtrinsicGuess=True)
+        theirs = project(wrist_frame @ cv2.Rodrigues(rvec)[0].T + tvec.ravel(), frame.intrinsics)
+        rms_cv = float(np.sqrt(np.mean(np.sum((theirs - uv) ** 2, axis=1))))
+        assert 0.5 < rms <= rms_cv + 1e-6, trial
+
+
 def _tilt(angle):
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])

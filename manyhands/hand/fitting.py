@@ -311,8 +311,8 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _dense(a, shape: tuple[int, ...] | None = None) -> np.ndarray:
-    """``a`` (broadcast to ``shape``) as C-ordered float64: the compiled kernels then see one signature."""
-    return np.ascontiguousarray(a if shape is None else np.broadcast_to(a, shape), dtype=float)
+    """``a`` (broadcast to ``shape``) as writable C-ordered float64: the compiled kernels then see one signature."""
+    return np.require(a if shape is None else np.broadcast_to(a, shape), dtype=float, requirements=("C", "W"))
 
 
 class _Chains:
