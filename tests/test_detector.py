@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 from contextlib import redirect_stdout
 from pathlib import Path
 
@@ -140,6 +141,29 @@ def test_detects_a_drawn_hand(hand_model: Path) -> None:
     assert 0.05 < np.linalg.norm(out.world[9] - out.world[0]) < 0.12
     assert out.world[12, 1] < out.world[0, 1]
     assert np.all(np.isfinite(out.image)) and abs(out.image[0, 2]) < 1.0  # z is wrist-relative
+
+
+def _thread_ids() -> set[int]:
+    return {int(t) for t in os.listdir("/proc/self/task")}
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs Linux and two CPUs")
+def test_mediapipe_runs_on_one_cpu(hand_model: Path) -> None:
+    allowed = os.sched_getaffinity(0)
+    rgb, _ = draw_open_hand(open_hand_landmarks())
+    before = _thread_ids()
+    with HandDetector(hand_model, hand="any") as detector:
+        assert detector.detect(CameraFrame(0.0, rgb)).valid
+        started = _thread_ids() - before  # MediaPipe's workers
+        assert started and detector.cpu == min(allowed)
+        for tid in started:
+            assert os.sched_getaffinity(tid) == {detector.cpu}
+        assert os.sched_getaffinity(0) == allowed  # the caller is back where it was
+    before = _thread_ids()
+    with HandDetector(hand_model, hand="any", one_cpu=False) as detector:
+        assert detector.cpu is None and detector.detect(CameraFrame(0.0, rgb)).valid
+        assert all(os.sched_getaffinity(tid) == allowed for tid in _thread_ids() - before)
 
 
 def test_handedness_follows_mirroring(hand_model: Path) -> None:

@@ -37,11 +37,22 @@ Timing. VIDEO mode needs strictly increasing integer millisecond timestamps;
 frames whose rounded timestamp does not increase are given the last one plus
 1 ms. One detector follows one stream; call :meth:`HandDetector.reset` before
 feeding another (it restarts tracking and the clock).
+
+One CPU. MediaPipe spreads each frame over worker threads on every core; with
+two cores (this project's machines) the handoffs cost more than they save, and
+the frame's work then also competes with everything else (a browser, a video
+decoder). By default (``one_cpu=True``, Linux) the detector keeps MediaPipe on
+one CPU: its threads are created there, and :meth:`HandDetector.detect` moves
+the calling thread there for the call and back afterwards. On the drawn-hand
+clip (640 x 480) that took detection from 11.3-12.2 ms a frame (median; p95 15-16)
+to 9.2-9.5 ms (p95 12.5).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import os
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, Literal, Self
 
@@ -120,6 +131,7 @@ class HandDetector:
     ``manyhands models fetch``). ``num_hands`` is how many hands MediaPipe looks
     for; 2 (default) lets the operator's hand be picked when the other is in
     view too, at the cost of running the palm detector on frames with one hand.
+    ``one_cpu``: keep MediaPipe on one CPU (see the module docstring).
     """
 
     def __init__(
@@ -133,6 +145,7 @@ class HandDetector:
         min_presence_confidence: float = 0.5,
         min_tracking_confidence: float = 0.5,
         depth_window: int = DEFAULT_DEPTH_WINDOW,
+        one_cpu: bool = True,
     ) -> None:
         if hand not in ("Right", "Left", "any"):
             raise ValueError(f"hand must be 'Right', 'Left' or 'any', got {hand!r}")
@@ -147,10 +160,35 @@ class HandDetector:
         self.min_presence_confidence = float(min_presence_confidence)
         self.min_tracking_confidence = float(min_tracking_confidence)
         self.depth_window = int(depth_window)
+        # The CPU MediaPipe runs on (None: wherever the scheduler puts its threads).
+        self.cpu: int | None = None
+        if one_cpu and hasattr(os, "sched_setaffinity"):
+            self.cpu = min(os.sched_getaffinity(0))
         self._last_ms = -1
         self._landmarker: Any = self._create()
 
+    @contextlib.contextmanager
+    def _on_cpu(self) -> Iterator[None]:
+        """The calling thread on :attr:`cpu` for the block (threads it starts inherit that), then back."""
+        if self.cpu is None:
+            yield
+            return
+        before = os.sched_getaffinity(0)
+        try:
+            os.sched_setaffinity(0, {self.cpu})
+        except OSError:  # the CPU was taken away from this process: run unpinned
+            yield
+            return
+        try:
+            yield
+        finally:
+            os.sched_setaffinity(0, before)
+
     def _create(self) -> Any:
+        with self._on_cpu():
+            return self._create_landmarker()
+
+    def _create_landmarker(self) -> Any:
         from mediapipe.tasks.python import BaseOptions, vision
 
         options = vision.HandLandmarkerOptions(
@@ -204,7 +242,8 @@ class HandDetector:
         import mediapipe as mp
 
         image = mp.Image(image_format=mp.ImageFormat.SRGB, data=rgb)
-        result = self._landmarker.detect_for_video(image, self._timestamp_ms(frame.timestamp))
+        with self._on_cpu():
+            result = self._landmarker.detect_for_video(image, self._timestamp_ms(frame.timestamp))
         chosen = self._choose(result.handedness)
         if chosen is None:
             if result.handedness:
