@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from manyhands.hand.chain_solver import chain_landmarks, solve_chains
@@ -74,17 +75,38 @@ def _model_palm(skeleton: RestSkeleton) -> np.ndarray:
 
 def _kabsch(model: np.ndarray, observed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rigid fit observed (N, K, 3) ~ R @ model (K, 3) + t: returns R (N, 3, 3), t (N, 3)."""
-    mc = model.mean(axis=0)
-    oc = observed.mean(axis=1)
-    cov = np.einsum("ki,nkj->nij", model - mc, observed - oc[:, None, :])
-    u, _, vt = np.linalg.svd(cov)
-    v = vt.swapaxes(-1, -2)
-    # A reflection would fit a mirrored hand: force a proper rotation.
-    d = np.sign(np.linalg.det(v @ u.swapaxes(-1, -2)))
-    d[d == 0] = 1.0
-    v[..., :, 2] *= d[:, None]
-    rot = v @ u.swapaxes(-1, -2)
-    return rot, oc - np.einsum("nij,j->ni", rot, mc)
+    observed = np.asarray(observed, dtype=float)
+    return _kabsch_frames(_dense(model), _dense(observed.reshape((-1,) + observed.shape[-2:])))
+
+
+@numba.njit(cache=True)
+def _kabsch_frames(model, observed):
+    """Compiled :func:`_kabsch` (the live loop aligns one palm a frame; numpy's per-call cost dominated)."""
+    n, k = observed.shape[0], observed.shape[1]
+    mc = np.zeros(3)
+    for p in range(k):
+        mc += model[p]
+    mc /= k
+    rot = np.empty((n, 3, 3))
+    trans = np.empty((n, 3))
+    for f in range(n):
+        oc = np.zeros(3)
+        for p in range(k):
+            oc += observed[f, p]
+        oc /= k
+        cov = np.zeros((3, 3))
+        for p in range(k):
+            for i in range(3):
+                for j in range(3):
+                    cov[i, j] += (model[p, i] - mc[i]) * (observed[f, p, j] - oc[j])
+        u, _, vt = np.linalg.svd(cov)
+        v = vt.T.copy()
+        # A reflection would fit a mirrored hand: force a proper rotation.
+        if np.linalg.det(v @ u.T) < 0:
+            v[:, 2] *= -1.0
+        rot[f] = v @ u.T
+        trans[f] = oc - rot[f] @ mc
+    return rot, trans
 
 
 def _bone_lengths(keypoints: np.ndarray, bones: tuple[tuple[int, int], ...]) -> np.ndarray:
