@@ -309,11 +309,11 @@ def test_frames_over_the_websocket_drive_the_pipeline_and_record(tmp_path: Path,
         async with aiohttp.ClientSession() as http:
             operator = await http.ws_connect(f"ws://{base}/ws/operator?token={token}")
             await stream(http, 40, until=lambda: mode() == "ready")
-            assert mode() == "ready" and web.controller.calibration is not None
+            assert mode() == "ready" and web.controller.calibration is not None, web.stats()
             camera = asyncio.create_task(stream(http, 30, until=lambda: len(web.controller.results) >= 1))
             await asyncio.sleep(0.5)
             await command(operator, "start")
-            assert await asyncio.to_thread(_wait, lambda: mode() == "recording", 10)
+            assert await asyncio.to_thread(_wait, lambda: mode() == "recording", 10), web.stats()
             await asyncio.sleep(1.5)
             await command(operator, "save")
             await camera
@@ -322,12 +322,14 @@ def test_frames_over_the_websocket_drive_the_pipeline_and_record(tmp_path: Path,
             await asyncio.sleep(0.3)
             await command(operator, "start")
             await camera
-            assert await asyncio.to_thread(_wait, lambda: web.controller.source.stats.hold_frames >= 1, 10)
-            assert mode() == "recording"  # paused, not ended
+            assert await asyncio.to_thread(_wait, lambda: web.controller.source.stats.hold_frames >= 1, 10), \
+                web.stats()
+            assert mode() == "recording", web.stats()  # paused, not ended
             await stream(http, 1.0)  # reconnects into the same run
-            assert web.stats()["camera_connects"] == 4 and mode() == "recording"
+            stats = web.stats()
+            assert stats["camera_connects"] == 4 and stats["mode"] == "recording", stats
             await command(operator, "discard")
-            assert await asyncio.to_thread(_wait, lambda: len(web.controller.results) >= 2, 10)
+            assert await asyncio.to_thread(_wait, lambda: len(web.controller.results) >= 2, 10), web.stats()
             # Third: stopped while recording; nothing recorded is lost.
             camera = asyncio.create_task(stream(http, 2))
             await asyncio.sleep(0.3)
@@ -340,16 +342,17 @@ def test_frames_over_the_websocket_drive_the_pipeline_and_record(tmp_path: Path,
     finally:
         web.stop_thread()
     results = web.controller.results
-    assert len(results) == 3
+    assert len(results) == 3, results
     saved = read_episode(results[0]["path"])
-    assert len(saved) == results[0]["steps"] > 20 and np.mean(saved["confidence"]) > 0.5
+    assert len(saved) == results[0]["steps"] > 20 and np.mean(saved["confidence"]) > 0.5, (
+        len(saved), results[0], float(np.mean(saved["confidence"])))
     assert saved.metadata.extra["source"] == "BrowserCameraSource"
     assert results[1]["path"] is None  # discarded, by choice
     last = read_episode(results[2]["path"])  # saved when the server stopped
     assert len(last) == results[2]["steps"] > 0
     assert (tmp_path / "demos" / "calibration.json").is_file()
     latency = web.stats()["capture_to_sim_ms"]["recording"]
-    assert latency["n"] > 10 and latency["median_ms"] < 500
+    assert latency["n"] > 10 and latency["median_ms"] < 500, latency
 
 
 # ------------------------------------------------------------------ a real browser
