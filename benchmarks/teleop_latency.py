@@ -137,9 +137,10 @@ def main() -> None:
     args = parser.parse_args()
     if args.only:
         with tempfile.TemporaryDirectory() as tmp:
-            run = run_video if args.only == "video" else run_operator
-            summary = run(args.episodes, args.hand_model, Path(tmp)) if args.only == "video" else run(
-                args.episodes, Path(tmp))
+            if args.only == "video":
+                summary = run_video(args.episodes, args.hand_model, Path(tmp))
+            else:
+                summary = run_operator(args.episodes, Path(tmp))
         summary["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         print(json.dumps(summary))
         return

@@ -26,7 +26,7 @@ _BOUND_TOL = 1e-9
 _MIN_DAMPING, _MAX_DAMPING = 1e-7, 1e7
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True)
 def _chain_forward(x, base_offset, base_rotation, lengths, positions, frames) -> None:
     """Landmarks (4, 3) and frames (4, 3, 3) of one chain's angles x (9,), in place.
 
@@ -54,7 +54,7 @@ def _chain_forward(x, base_offset, base_rotation, lengths, positions, frames) ->
             positions[k + 1, i] = positions[k, i] + q[i, 0] * lengths[k]
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True)
 def chain_landmarks(x, base_offsets, base_rotations, lengths):
     """Landmarks (N, C, 4, 3) of every chain's angles x (N, C, 9), base joint first."""
     n, c = x.shape[0], x.shape[1]
@@ -66,7 +66,7 @@ def chain_landmarks(x, base_offsets, base_rotations, lengths):
     return positions
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True)
 def _chain_cost(x, positions, targets, prior, center) -> float:
     """Squared landmark error plus the prior, metres squared."""
     total = 0.0
@@ -80,7 +80,7 @@ def _chain_cost(x, positions, targets, prior, center) -> float:
     return total
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True)
 def _chain_jacobian(x, positions, frames, jac) -> None:
     """d landmark / d angle (9, 9), in place: rows (landmark 1..3, xyz), columns (joint, dof)."""
     jac[:] = 0.0
@@ -108,7 +108,7 @@ def _chain_jacobian(x, positions, frames, jac) -> None:
                 jac[3 * m + 2, col] = axis[0] * ly - axis[1] * lx
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True)
 def _solve_spd(a, b, out) -> None:
     """Solve a (n, n) symmetric positive definite system a out = b by Cholesky (a is overwritten)."""
     n = a.shape[0]
@@ -135,7 +135,7 @@ def _solve_spd(a, b, out) -> None:
         out[i] = t / a[i, i]
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True)
 def _constrained_step(hess, grad, fixed, pinned, work, rhs, step) -> None:
     """Newton step with the ``fixed`` DoFs moved by ``pinned`` and the rest solved for, in place."""
     n = hess.shape[0]
@@ -156,7 +156,7 @@ def _constrained_step(hess, grad, fixed, pinned, work, rhs, step) -> None:
         step[i] += pinned[i]
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True)
 def solve_chains(x0, targets, base_offsets, base_rotations, lengths, lower, upper, prior, center,
                  iterations, rtol):
     """Fit every chain: x0 (N, C, 9) start, targets (N, C, 3, 3) -> angles, landmarks (N, C, 4, 3), costs (N, C).

@@ -75,8 +75,7 @@ def _model_palm(skeleton: RestSkeleton) -> np.ndarray:
 
 def _kabsch(model: np.ndarray, observed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rigid fit observed (N, K, 3) ~ R @ model (K, 3) + t: returns R (N, 3, 3), t (N, 3)."""
-    observed = np.asarray(observed, dtype=float)
-    return _kabsch_frames(_dense(model), _dense(observed.reshape((-1,) + observed.shape[-2:])))
+    return _kabsch_frames(_dense(model), _dense(observed))
 
 
 @numba.njit(cache=True)

@@ -44,8 +44,8 @@ the frame's work then also competes with everything else (a browser, a video
 decoder). By default (``one_cpu=True``, Linux) the detector keeps MediaPipe on
 one CPU: its threads are created there, and :meth:`HandDetector.detect` moves
 the calling thread there for the call and back afterwards. On the drawn-hand
-clip (640 x 480) that took detection from 11.3-12.2 ms a frame (median; p95 15-16)
-to 9.2-9.5 ms (p95 12.5).
+clip (640 x 480), MediaPipe alone took 11.3-14.4 ms a frame (median over runs;
+p95 15-20) spread over both cores and 9.2-10.8 ms (p95 11-14) kept on one.
 """
 
 from __future__ import annotations

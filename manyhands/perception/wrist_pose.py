@@ -161,8 +161,9 @@ def _refine_pnp(obj, img, k, rot0, pos0, iterations):
         step = -np.linalg.solve(normal, grad)
         new_rot = _rotation_increment(step[:3]) @ rot
         new_pos = pos + step[3:]
-        if _reprojection(obj, img, k, new_rot, new_pos, trial, no_jac) and trial @ trial < cost:
-            gain = cost - trial @ trial
+        trial_cost = trial @ trial if _reprojection(obj, img, k, new_rot, new_pos, trial, no_jac) else np.inf
+        if trial_cost < cost:
+            gain = cost - trial_cost
             rot, pos = new_rot, new_pos
             _reprojection(obj, img, k, rot, pos, residual, jac)
             cost = residual @ residual

@@ -48,7 +48,7 @@ class PhysicsOptions:
     warmstart: bool = False
     # MuJoCo's "auto" picks dense constraint Jacobians below 60 DoFs, but the
     # 57-DoF customized hand's rows are mostly zeros: sparse steps it 15 % faster
-    # at the median and twice as fast in contact-rich steps (same solution).
+    # at the median and 1.8x as fast at p95 while it holds the can (same solution).
     jacobian: mujoco.mjtJacobian = mujoco.mjtJacobian.mjJAC_SPARSE
 
 
