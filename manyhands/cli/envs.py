@@ -7,6 +7,8 @@ import json
 import os
 from pathlib import Path
 
+from manyhands.errors import UserError
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``envs`` command group."""
@@ -67,7 +69,7 @@ def _list(args: argparse.Namespace) -> int:
 def _render(args: argparse.Namespace) -> int:
     suffix = args.out.suffix.lower()
     if suffix not in (".png", ".mp4"):
-        raise ValueError(f"--out must end in .png or .mp4, got {args.out}")
+        raise UserError(f"--out must end in .png or .mp4, got {args.out}")
     if "DISPLAY" not in os.environ:
         # Headless: render offscreen through EGL (works on a CPU, too).
         os.environ.setdefault("MUJOCO_GL", "egl")

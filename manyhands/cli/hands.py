@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from manyhands.errors import UserError
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``hands`` command group."""
@@ -87,7 +89,7 @@ def _render(args: argparse.Namespace) -> int:
 
     kwargs = {"seed": args.seed} if args.seed is not None else {}
     if kwargs and args.name != "customized":
-        raise ValueError("--seed applies to the customized hand only")
+        raise UserError("--seed applies to the customized hand only")
     _write_png(args.out, build_hand(args.name, **kwargs), args.width, args.height)
     print(args.out)
     return 0

@@ -6,6 +6,8 @@ import argparse
 import importlib
 import sys
 
+from manyhands.errors import UserError
+
 # Command groups, each a module with ``register(subparsers)``; a group whose
 # optional dependencies are missing is left out rather than breaking the CLI.
 GROUPS = (
@@ -27,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="manyhands", description="Teleoperate once with your own hand, train many robot hands."
     )
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an input error, too")
     subparsers = parser.add_subparsers(dest="command", required=True)
     for module_name in GROUPS:
         try:
@@ -39,15 +42,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Errors of the user's input: one line and exit status 2. Anything else is a bug and keeps its traceback.
+# A missing or unreadable file the user named is their input, too.
+INPUT_ERRORS = (UserError, FileNotFoundError, NotADirectoryError, IsADirectoryError, PermissionError,
+                FileExistsError)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the process exit code."""
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, KeyError, FileNotFoundError) as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"manyhands: error: {message}", file=sys.stderr)
+    except INPUT_ERRORS as exc:
+        if args.debug:
+            raise
+        print(f"manyhands: error: {one_line(exc)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("manyhands: interrupted", file=sys.stderr)
+        return 130
+
+
+def one_line(exc: BaseException, limit: int = 500) -> str:
+    """An exception's message on one line, cut to ``limit`` characters (a YAML bomb stays short)."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 if __name__ == "__main__":

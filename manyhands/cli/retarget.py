@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from manyhands.errors import UserError
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``retarget`` command."""
@@ -59,9 +61,9 @@ def _retarget(args: argparse.Namespace) -> int:
 
     landmarks = np.load(args.landmarks)
     if landmarks.ndim != 3 or landmarks.shape[1:] != (21, 3):
-        raise ValueError(f"{args.landmarks}: expected a (T, 21, 3) array, got {landmarks.shape}")
+        raise UserError(f"{args.landmarks}: expected a (T, 21, 3) array, got {landmarks.shape}")
     if not np.all(np.isfinite(landmarks)):
-        raise ValueError(f"{args.landmarks}: landmarks contain NaN or inf (drop or fill those frames first)")
+        raise UserError(f"{args.landmarks}: landmarks contain NaN or inf (drop or fill those frames first)")
     hand = build_hand(args.hand)
     config = RetargetConfig.from_yaml(args.config) if args.config else RetargetConfig(hand=hand.name)
     if args.mode == "online":
@@ -69,7 +71,7 @@ def _retarget(args: argparse.Namespace) -> int:
         result = OnlineRetargeter(hand, mode=cost, config=config, left=args.left).retarget_sequence(landmarks)
     else:
         if args.cost not in (None, "position"):
-            raise ValueError(
+            raise UserError(
                 "offline retargeting uses the position cost; use --mode online for vector/dexpilot"
             )
         cost = "position"

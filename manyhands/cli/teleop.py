@@ -7,6 +7,8 @@ import json
 import time
 from pathlib import Path
 
+from manyhands.errors import UserError
+
 TASKS = ("relocate", "flip", "door")
 
 
@@ -192,7 +194,7 @@ def _replay(args: argparse.Namespace) -> int:
     env.reset(seed=meta.seed if meta.seed is not None and meta.seed >= 0 else None)
     states = episode["state"]
     if states.shape[1] != mujoco.mj_stateSize(raw.model, meta.state_spec):
-        raise ValueError(f"{args.file}: its states do not fit the rebuilt scene ({meta.task})")
+        raise UserError(f"{args.file}: its states do not fit the rebuilt scene ({meta.task})")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fps = max(1, round(1.0 / meta.timestep)) if meta.timestep else 40
     with imageio.get_writer(str(args.out), fps=fps, macro_block_size=1) as writer:

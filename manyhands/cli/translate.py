@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from manyhands.errors import UserError
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``translate`` command."""
@@ -44,12 +46,12 @@ def _translate(args: argparse.Namespace) -> int:
     hands = [h.strip() for h in args.hands.split(",") if h.strip()]
     unknown = [h for h in hands if h not in list_hands()]
     if not hands or unknown:
-        raise ValueError(f"unknown hand(s) {unknown or hands}; registered: {', '.join(list_hands())}")
+        raise UserError(f"unknown hand(s) {unknown or hands}; registered: {', '.join(list_hands())}")
     retarget = default_retarget_configs()
     for path in args.retarget_config:
         loaded = RetargetConfig.from_yaml(path)
         if loaded.hand not in hands:
-            raise ValueError(f"{path}: a config for hand {loaded.hand!r}, which --hands does not list")
+            raise UserError(f"{path}: a config for hand {loaded.hand!r}, which --hands does not list")
         retarget[loaded.hand] = loaded
     config = TranslateConfig(
         actions=ActionConfig(cutoff_hz=args.cutoff_hz, feedforward=not args.no_feedforward),

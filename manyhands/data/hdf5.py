@@ -18,6 +18,8 @@ from typing import Any
 import h5py
 import numpy as np
 
+from manyhands.errors import UserError
+
 PARTIAL_SUFFIX = ".partial.h5"
 # Rows per HDF5 chunk; also how many rows are buffered in memory between writes,
 # so an append costs a dict insert and a crash loses at most about this many rows
@@ -56,7 +58,7 @@ def to_json(value: Any, what: str) -> str:
     try:
         return json.dumps(value, default=default, sort_keys=True)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{what} must be JSON-serializable: {exc}") from exc
+        raise UserError(f"{what} must be JSON-serializable: {exc}") from exc
 
 
 def _row_array(value: Any) -> np.ndarray:
@@ -67,7 +69,7 @@ def _row_array(value: Any) -> np.ndarray:
     if arr.dtype.kind in "US":
         return arr.astype(f"S{STRING_BYTES}")
     if arr.dtype.kind not in "biuf":
-        raise ValueError(f"cannot store a value of dtype {arr.dtype} (numbers, booleans and short strings only)")
+        raise UserError(f"cannot store a value of dtype {arr.dtype} (numbers, booleans and short strings only)")
     return arr
 
 
@@ -92,10 +94,10 @@ class RowAppender:
     def declare(self, template: Mapping[str, Any]) -> None:
         """Create the (empty) datasets with the names, shapes and dtypes of a template row."""
         if self.specs:
-            raise ValueError("the datasets are already declared")
+            raise UserError("the datasets are already declared")
         arrays = {name: _row_array(value) for name, value in template.items()}
         if not arrays:
-            raise ValueError("a row needs at least one field")
+            raise UserError("a row needs at least one field")
         self.specs = {name: (a.shape, a.dtype) for name, a in arrays.items()}
         self._buffer = {name: [] for name in arrays}
         for name, (shape, dtype) in self.specs.items():
@@ -112,13 +114,13 @@ class RowAppender:
         missing = sorted(set(self.specs) - set(arrays))
         extra = sorted(set(arrays) - set(self.specs))
         if missing or extra:
-            raise ValueError(
+            raise UserError(
                 f"row {self.n_rows}: fields differ from the first row (missing {missing}, unexpected {extra})"
             )
         for name, a in arrays.items():
             shape, dtype = self.specs[name]
             if a.shape != shape:
-                raise ValueError(f"row {self.n_rows}: field {name!r} has shape {a.shape}, earlier rows {shape}")
+                raise UserError(f"row {self.n_rows}: field {name!r} has shape {a.shape}, earlier rows {shape}")
             # Always a copy: callers reuse their buffers between rows (e.g. an mj_getState array).
             self._buffer[name].append(np.array(a, dtype=dtype, copy=True))
         self.n_rows += 1
@@ -181,7 +183,7 @@ def open_for_reading(path: Path, what: str) -> h5py.File:
     try:
         return h5py.File(path, "r")
     except OSError as exc:
-        raise ValueError(f"{path} is not a readable {what}: the HDF5 file is corrupt or truncated ({exc})") from exc
+        raise UserError(f"{path} is not a readable {what}: the HDF5 file is corrupt or truncated ({exc})") from exc
 
 
 def check_schema(file: h5py.File, path: Path, schema: str, supported: int, what: str) -> int:
@@ -190,13 +192,13 @@ def check_schema(file: h5py.File, path: Path, schema: str, supported: int, what:
     if isinstance(name, bytes):
         name = name.decode()
     if name != schema:
-        raise ValueError(f"{path} is not a {what}: schema attribute is {name!r}, expected {schema!r}")
+        raise UserError(f"{path} is not a {what}: schema attribute is {name!r}, expected {schema!r}")
     try:
         version = int(file.attrs["schema_version"])
     except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{path} has no valid schema_version attribute") from exc
+        raise UserError(f"{path} has no valid schema_version attribute") from exc
     if version < 1 or version > supported:
-        raise ValueError(f"{path} has {what} schema version {version}; this manyhands reads versions 1..{supported}")
+        raise UserError(f"{path} has {what} schema version {version}; this manyhands reads versions 1..{supported}")
     return version
 
 
@@ -205,10 +207,10 @@ def read_json_attr(file: h5py.File | h5py.Group, name: str, path: Path) -> Any:
     try:
         raw = file.attrs[name]
     except KeyError as exc:
-        raise ValueError(f"{path} lacks the {name!r} attribute") from exc
+        raise UserError(f"{path} lacks the {name!r} attribute") from exc
     if isinstance(raw, bytes):
         raw = raw.decode()
     try:
         return json.loads(str(raw))
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: attribute {name!r} is not valid JSON ({exc})") from exc
+        raise UserError(f"{path}: attribute {name!r} is not valid JSON ({exc})") from exc

@@ -36,6 +36,7 @@ from manyhands.data.hdf5 import (
     read_json_attr,
     to_json,
 )
+from manyhands.errors import UserError
 from manyhands.perception.types import LandmarkFrame
 
 SCHEMA = "manyhands/landmarks"
@@ -52,7 +53,7 @@ def _frame_row(frame: LandmarkFrame) -> dict[str, Any]:
     world = np.asarray(frame.world, dtype=np.float64)
     image = np.asarray(frame.image, dtype=np.float64)
     if world.shape != (21, 3) or image.shape != (21, 3):
-        raise ValueError(f"frame {frame.index}: world and image landmarks must be (21, 3)")
+        raise UserError(f"frame {frame.index}: world and image landmarks must be (21, 3)")
     depth = _NAN21 if frame.depth is None else np.asarray(frame.depth, dtype=np.float64).reshape(21)
     k = _NAN33 if frame.intrinsics is None else np.asarray(frame.intrinsics, dtype=np.float64).reshape(3, 3)
     return {
@@ -77,7 +78,7 @@ class LandmarkStreamWriter:
     ) -> None:
         self.path = Path(path)
         if is_partial(self.path):
-            raise ValueError(f"{self.path}: give the final name, not the .partial.h5 one")
+            raise UserError(f"{self.path}: give the final name, not the .partial.h5 one")
         if self.path.exists() and not overwrite:
             raise FileExistsError(f"{self.path} exists")
         self.partial = partial_path(self.path)
@@ -100,13 +101,13 @@ class LandmarkStreamWriter:
     def append(self, frame: LandmarkFrame) -> None:
         """Add one frame (valid or not)."""
         if self._file is None:
-            raise ValueError(f"{self.path}: the stream is already closed")
+            raise UserError(f"{self.path}: the stream is already closed")
         self._rows.append(_frame_row(frame))
 
     def close(self) -> Path:
         """Flush, mark complete and rename to the final path; returns it."""
         if self._file is None:
-            raise ValueError(f"{self.path}: the stream is already closed")
+            raise UserError(f"{self.path}: the stream is already closed")
         self._rows.flush()
         self._file.attrs.update({"complete": True, "n_frames": self.n_frames})
         self._file.close()
@@ -197,18 +198,18 @@ def read_landmark_stream(path: str | Path) -> LandmarkStream:
         with file:
             check_schema(file, path, SCHEMA, SCHEMA_VERSION, what)
             if not bool(file.attrs.get("complete", False)):
-                raise ValueError(f"{path} is an unfinished landmark stream (recording stopped before close())")
+                raise UserError(f"{path} is an unfinished landmark stream (recording stopped before close())")
             if "frames" not in file:
-                raise ValueError(f"{path} lacks the /frames group")
+                raise UserError(f"{path} lacks the /frames group")
             group = file["frames"]
             absent = [name for name in FRAME_FIELDS if name not in group]
             if absent:
-                raise ValueError(f"{path} lacks frame field(s) {', '.join(absent)}")
+                raise UserError(f"{path} lacks frame field(s) {', '.join(absent)}")
             arrays = {name: np.asarray(group[name][()]) for name in FRAME_FIELDS}
             n = int(file.attrs.get("n_frames", -1))
             for name, shape in FRAME_FIELDS.items():
                 if len(arrays[name]) != n or arrays[name].shape[1:] != shape:
-                    raise ValueError(
+                    raise UserError(
                         f"{path}: frame field {name!r} has shape {arrays[name].shape}, expected ({n},) + {shape}"
                     )
             fps = float(file.attrs.get("fps", float("nan")))
@@ -219,4 +220,4 @@ def read_landmark_stream(path: str | Path) -> LandmarkStream:
                 extra=read_json_attr(file, "extra", path),
             )
     except (OSError, KeyError, RuntimeError, TypeError) as exc:
-        raise ValueError(f"{path} is corrupt: {type(exc).__name__}: {exc}") from exc
+        raise UserError(f"{path} is corrupt: {type(exc).__name__}: {exc}") from exc

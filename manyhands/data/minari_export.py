@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from manyhands.errors import UserError
+
 NAMESPACE = "manyhands"
 # Short dataset names of the registered tasks (gymnasium id -> name stem).
 TASK_NAMES = {
@@ -99,7 +101,7 @@ def write_dataset(demos: Sequence[Any], dataset: str, env_spec, root: str | Path
     import minari
 
     if not demos:
-        raise ValueError(f"{dataset}: no demos to write")
+        raise UserError(f"{dataset}: no demos to write")
     with datasets_root(root):
         if dataset in minari.list_local_datasets():
             if not overwrite:

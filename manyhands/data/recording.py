@@ -41,6 +41,7 @@ from manyhands.data.hdf5 import (
     read_json_attr,
     to_json,
 )
+from manyhands.errors import UserError
 
 SCHEMA = "manyhands/episode"
 SCHEMA_VERSION = 1
@@ -99,7 +100,7 @@ class EpisodeMetadata:
 
     def __post_init__(self) -> None:
         if not isinstance(self.task, str) or not self.task:
-            raise ValueError("EpisodeMetadata.task must be a non-empty string")
+            raise UserError("EpisodeMetadata.task must be a non-empty string")
         if self.betas is not None:
             self.betas = np.asarray(self.betas, dtype=float).reshape(-1)
         to_json(self.env_kwargs, "env_kwargs")  # fail at construction, not at the end of an episode
@@ -151,7 +152,7 @@ class EpisodeWriter:
             metadata = EpisodeMetadata(**metadata)  # a dict of the same fields
         self.path = Path(path)
         if is_partial(self.path):
-            raise ValueError(f"{self.path}: give the final name, not the .partial.h5 one")
+            raise UserError(f"{self.path}: give the final name, not the .partial.h5 one")
         if self.path.exists() and not overwrite:
             raise FileExistsError(f"{self.path} exists: choose another name or pass overwrite=True")
         self.metadata = metadata
@@ -192,7 +193,7 @@ class EpisodeWriter:
     def append(self, step: Mapping[str, np.ndarray | float | bool]) -> None:
         """Add one step (every required field; shapes as in STEP_FIELDS and as in earlier steps)."""
         if self._closed:
-            raise ValueError(f"{self.path}: the episode is already closed")
+            raise UserError(f"{self.path}: the episode is already closed")
         if self._rows.specs:
             # The first step fixed every field's shape and dtype; the row appender holds
             # later steps to them (a live loop appends every control step).
@@ -200,16 +201,16 @@ class EpisodeWriter:
             return
         missing = [name for name in REQUIRED_STEP_FIELDS if name not in step]
         if missing:
-            raise ValueError(f"step {self.n_steps} lacks required field(s) {', '.join(missing)}")
+            raise UserError(f"step {self.n_steps} lacks required field(s) {', '.join(missing)}")
         row = dict(step)
         for name, (shape, kind, _) in STEP_FIELDS.items():
             value = np.asarray(step[name])
             if shape is not None and value.shape != shape:
-                raise ValueError(f"step {self.n_steps}: {name!r} has shape {value.shape}, expected {shape}")
+                raise UserError(f"step {self.n_steps}: {name!r} has shape {value.shape}, expected {shape}")
             if shape is None and value.ndim != 1:
-                raise ValueError(f"step {self.n_steps}: {name!r} must be a vector, got shape {value.shape}")
+                raise UserError(f"step {self.n_steps}: {name!r} must be a vector, got shape {value.shape}")
             if kind == "b" and value.dtype.kind not in "bi":
-                raise ValueError(f"step {self.n_steps}: {name!r} must be a boolean, got {value.dtype}")
+                raise UserError(f"step {self.n_steps}: {name!r} must be a boolean, got {value.dtype}")
             # Required fields get fixed dtypes so every episode file reads alike.
             row[name] = value.astype(np.float64 if kind == "f" else bool)
         self._rows.append(row)
@@ -224,9 +225,9 @@ class EpisodeWriter:
     def close(self, success: bool, info: Mapping[str, Any] | None = None) -> Path:
         """Finish the episode: flush, mark complete, rename to the final path; returns that path."""
         if self._closed:
-            raise ValueError(f"{self.path}: the episode is already closed")
+            raise UserError(f"{self.path}: the episode is already closed")
         if self.n_steps == 0:
-            raise ValueError(f"{self.path}: an episode needs at least one step (discard() an empty one)")
+            raise UserError(f"{self.path}: an episode needs at least one step (discard() an empty one)")
         assert self._file is not None
         self.flush()
         self._file.attrs.update({
@@ -263,14 +264,14 @@ class EpisodeWriter:
 
 def _read_metadata(file: h5py.File, path: Path) -> EpisodeMetadata:
     if "meta" not in file:
-        raise ValueError(f"{path} lacks the /meta group")
+        raise UserError(f"{path} lacks the /meta group")
     group = file["meta"]
     attrs = group.attrs
     for name in ("task", "seed", "timestep", "state_spec"):
         if name not in attrs:
-            raise ValueError(f"{path} lacks the metadata attribute {name!r}")
+            raise UserError(f"{path} lacks the metadata attribute {name!r}")
     if "hand_mjcf" not in group:
-        raise ValueError(f"{path} lacks /meta/hand_mjcf")
+        raise UserError(f"{path} lacks /meta/hand_mjcf")
     task = attrs["task"]
     seed = int(attrs["seed"])
     raw_mjcf = group["hand_mjcf"][()]
@@ -299,14 +300,14 @@ def read_episode(path: str | Path, allow_partial: bool = False) -> Episode:
             version = check_schema(file, path, SCHEMA, SCHEMA_VERSION, "manyhands episode")
             complete = bool(file.attrs.get("complete", False))
             if not complete and not allow_partial:
-                raise ValueError(f"{path} is an unfinished episode (the recording stopped before close())")
+                raise UserError(f"{path} is an unfinished episode (the recording stopped before close())")
             metadata = _read_metadata(file, path)
             if "steps" not in file:
-                raise ValueError(f"{path} lacks the /steps group")
+                raise UserError(f"{path} lacks the /steps group")
             group = file["steps"]
             absent = [name for name in REQUIRED_STEP_FIELDS if name not in group]
             if absent and (complete or len(group)):
-                raise ValueError(f"{path} lacks required step field(s) {', '.join(absent)}")
+                raise UserError(f"{path} lacks required step field(s) {', '.join(absent)}")
             steps = {name: np.asarray(group[name][()]) for name in group}
             n_steps = int(file.attrs.get("n_steps", -1))
             if not complete:  # written up to a crash: the rows every field has
@@ -314,10 +315,10 @@ def read_episode(path: str | Path, allow_partial: bool = False) -> Episode:
                 steps = {name: a[:n_steps] for name, a in steps.items()}
             for name, values in steps.items():
                 if len(values) != n_steps:
-                    raise ValueError(f"{path}: step field {name!r} has {len(values)} rows, the episode {n_steps}")
+                    raise UserError(f"{path}: step field {name!r} has {len(values)} rows, the episode {n_steps}")
                 shape = STEP_FIELDS.get(name, (None,))[0]
                 if shape is not None and values.shape[1:] != shape:
-                    raise ValueError(f"{path}: step field {name!r} has shape {values.shape[1:]}, expected {shape}")
+                    raise UserError(f"{path}: step field {name!r} has shape {values.shape[1:]}, expected {shape}")
             return Episode(
                 path=path, metadata=metadata, steps=steps, success=bool(file.attrs.get("success", False)),
                 n_steps=n_steps, final_info=read_json_attr(file, "final_info", path), schema_version=version,
@@ -325,7 +326,7 @@ def read_episode(path: str | Path, allow_partial: bool = False) -> Episode:
             )
     except (OSError, KeyError, RuntimeError, TypeError) as exc:
         # h5py reports damaged chunks, heaps and B-trees as OSError/KeyError/RuntimeError while reading.
-        raise ValueError(f"{path} is corrupt: {type(exc).__name__}: {exc}") from exc
+        raise UserError(f"{path} is corrupt: {type(exc).__name__}: {exc}") from exc
 
 
 def list_episodes(directory: str | Path) -> list[Path]:

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.hand.chain_solver import chain_landmarks, solve_chains
 from manyhands.hand.limits import PASSIVE_SIGMA, POSE_LOWER, POSE_UPPER
 from manyhands.hand.shape import N_SHAPE, SHAPE_BASIS, SHAPE_MEAN, HandShape, RestSkeleton, rest_skeleton
@@ -172,14 +173,14 @@ def fit_shape(
     if kp.ndim == 2:
         kp = kp[None]
     if kp.ndim != 3 or kp.shape[1:] != (N_LANDMARKS, 3):
-        raise ValueError(f"keypoints must be (T, 21, 3), got {np.shape(keypoints)}")
+        raise UserError(f"keypoints must be (T, 21, 3), got {np.shape(keypoints)}")
     n_frames = kp.shape[0]
     w = np.ones(n_frames) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
     if w.shape != (n_frames,):
-        raise ValueError(f"weights must be ({n_frames},), got {np.shape(weights)}")
+        raise UserError(f"weights must be ({n_frames},), got {np.shape(weights)}")
     usable = np.all(np.isfinite(kp), axis=(1, 2)) & np.isfinite(w) & (w > 0)
     if not np.any(usable):
-        raise ValueError("fit_shape needs at least one finite, positively weighted frame")
+        raise UserError("fit_shape needs at least one finite, positively weighted frame")
     idx = np.flatnonzero(usable)
     kp_u, w_u = kp[idx], w[idx]
 
@@ -426,7 +427,7 @@ def _prior_weights(keypoint_sigma: float, prior_scale: float) -> np.ndarray:
     normal matrix positive definite.
     """
     if prior_scale <= 0:
-        raise ValueError(f"prior_scale must be positive, got {prior_scale}")
+        raise UserError(f"prior_scale must be positive, got {prior_scale}")
     w = 1.0 / (prior_scale * PASSIVE_SIGMA) ** 2 + 1e-6  # inf sigma: active DoF, weight ~0
     return (w * keypoint_sigma**2).reshape(5, 9)
 
@@ -480,9 +481,9 @@ def fit_pose(
     if single:
         kp = kp[None]
     if kp.ndim != 3 or kp.shape[1:] != (N_LANDMARKS, 3):
-        raise ValueError(f"keypoints must be (T, 21, 3) or (21, 3), got {np.shape(keypoints)}")
+        raise UserError(f"keypoints must be (T, 21, 3) or (21, 3), got {np.shape(keypoints)}")
     if keypoint_sigma <= 0 or (init_sigma is not None and init_sigma <= 0):
-        raise ValueError("keypoint_sigma and init_sigma must be positive")
+        raise UserError("keypoint_sigma and init_sigma must be positive")
     skeleton = _as_skeleton(shape)
     n_frames = kp.shape[0]
     warm = None if init is None else _warm_start(init, n_frames)
@@ -552,7 +553,7 @@ def _warm_start(init: np.ndarray, n_frames: int) -> np.ndarray:
     if init.shape == (N_JOINTS, 3):
         return np.broadcast_to(init, (n_frames, N_JOINTS, 3))
     if init.shape != (n_frames, N_JOINTS, 3):
-        raise ValueError(f"init must be (15, 3) or ({n_frames}, 15, 3), got {init.shape}")
+        raise UserError(f"init must be (15, 3) or ({n_frames}, 15, 3), got {init.shape}")
     return init
 
 

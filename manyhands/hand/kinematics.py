@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.hand.shape import RestSkeleton, rest_skeleton
 from manyhands.hand.skeleton import FINGER_LANDMARKS, N_JOINTS, N_LANDMARKS
 
@@ -52,7 +53,7 @@ def forward_kinematics(
         skeleton = rest_skeleton(skeleton)
     pose = np.asarray(pose, dtype=float)
     if pose.shape[-2:] != (N_JOINTS, 3):
-        raise ValueError(f"pose must end in (15, 3), got {pose.shape}")
+        raise UserError(f"pose must end in (15, 3), got {pose.shape}")
     batch = pose.shape[:-2]
     local = joint_rotations(pose)
     wrist_rot = np.broadcast_to(np.eye(3) if wrist_rot is None else wrist_rot, batch + (3, 3))

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.hand.skeleton import JOINT_NAMES, N_JOINTS
 
 
@@ -123,7 +124,7 @@ def random_pose(rng: np.random.Generator | int, n: int | None = None, scale: flo
     rather than independent joint noise.
     """
     if not 0.0 <= scale <= 1.0:
-        raise ValueError(f"scale must lie in [0, 1], got {scale}")
+        raise UserError(f"scale must lie in [0, 1], got {scale}")
     rng = np.random.default_rng(rng)
     shape = (1 if n is None else n, N_JOINTS, 3)
     u = rng.uniform(0.0, 1.0, shape)
@@ -145,7 +146,7 @@ def random_pose_sequence(
     The box of limits is convex, so every blended pose stays inside it.
     """
     if n_keys < 2 or n < 1:
-        raise ValueError("a pose sequence needs n >= 1 frames and n_keys >= 2")
+        raise UserError("a pose sequence needs n >= 1 frames and n_keys >= 2")
     keys = random_pose(rng, n_keys, scale)
     t = np.linspace(0.0, n_keys - 1.0, n)
     seg = np.minimum(t.astype(int), n_keys - 2)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.hand.skeleton import FINGERS, N_JOINTS
 
 # Average adult hand length (wrist crease to middle fingertip), metres.
@@ -215,9 +216,9 @@ class HandShape:
     def __post_init__(self) -> None:
         betas = np.asarray(self.betas, dtype=float).reshape(-1)
         if betas.shape != (N_SHAPE,):
-            raise ValueError(f"a hand shape has {N_SHAPE} parameters, got {betas.shape[0]}")
+            raise UserError(f"a hand shape has {N_SHAPE} parameters, got {betas.shape[0]}")
         if not np.all(np.isfinite(betas)):
-            raise ValueError("hand shape parameters must be finite")
+            raise UserError("hand shape parameters must be finite")
         object.__setattr__(self, "betas", betas)
 
     @classmethod
@@ -242,7 +243,7 @@ class HandShape:
     def from_dict(cls, data: dict) -> HandShape:
         """Inverse of :meth:`to_dict`; checks the parameter count."""
         if "betas" not in data:
-            raise ValueError("a hand shape file needs a 'betas' list")
+            raise UserError("a hand shape file needs a 'betas' list")
         return cls(np.asarray(data["betas"], dtype=float))
 
     def save(self, path: str | Path) -> None:
@@ -255,7 +256,7 @@ class HandShape:
         try:
             data = json.loads(Path(path).read_text())
         except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: not a JSON hand shape ({exc})") from exc
+            raise UserError(f"{path}: not a JSON hand shape ({exc})") from exc
         return cls.from_dict(data)
 
 

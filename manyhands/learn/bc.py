@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from manyhands.errors import UserError
 from manyhands.learn.policies import GaussianMLPPolicy
 
 
@@ -28,7 +29,7 @@ class BCArgs:
 
     def __post_init__(self) -> None:
         if self.epochs < 0 or self.batch_size < 1 or self.lr <= 0:
-            raise ValueError("epochs must be >= 0, batch_size >= 1 and lr > 0")
+            raise UserError("epochs must be >= 0, batch_size >= 1 and lr > 0")
 
 
 def behaviour_clone(policy: GaussianMLPPolicy, obs: np.ndarray, actions: np.ndarray, args: BCArgs,

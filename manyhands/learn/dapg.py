@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from manyhands.errors import UserError
 from manyhands.learn.npg import NPG, NPGArgs, PolicyBatch
 from manyhands.learn.policies import GaussianMLPPolicy, ValueMLP
 from manyhands.learn.sampler import Trajectory
@@ -37,7 +38,7 @@ class DAPGArgs(NPGArgs):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.lambda0 < 0 or not 0 < self.lambda1 <= 1:
-            raise ValueError(f"lambda0 must be >= 0 and lambda1 in (0, 1], got {self.lambda0}, {self.lambda1}")
+            raise UserError(f"lambda0 must be >= 0 and lambda1 in (0, 1], got {self.lambda0}, {self.lambda1}")
 
 
 def demo_weight(lambda0: float, lambda1: float, iteration: int, advantages: torch.Tensor) -> float:

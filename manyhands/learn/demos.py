@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from manyhands.errors import UserError
+
 
 @dataclass
 class Demos:
@@ -50,7 +52,7 @@ class Demos:
         if n is None:
             return self
         if not 0 < n <= len(self.episodes):
-            raise ValueError(f"asked for {n} demos, the dataset has {len(self.episodes)}")
+            raise UserError(f"asked for {n} demos, the dataset has {len(self.episodes)}")
         return Demos(self.episodes[:n], f"{self.source}[:{n}]")
 
 
@@ -61,7 +63,7 @@ def _episode(obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarr
     if len(obs) == len(actions) + 1:
         obs = obs[:-1]
     if len(obs) != len(actions):
-        raise ValueError(f"an episode has {len(obs)} observations for {len(actions)} actions")
+        raise UserError(f"an episode has {len(obs)} observations for {len(actions)} actions")
     return obs, actions
 
 
@@ -77,7 +79,7 @@ def _split_flat(obs: np.ndarray, actions: np.ndarray, lengths: np.ndarray | None
         lengths = np.array([len(actions)])
     lengths = np.asarray(lengths, dtype=int)
     if lengths.sum() != len(actions) or len(obs) != len(actions):
-        raise ValueError("episode lengths must add up to the number of (observation, action) rows")
+        raise UserError("episode lengths must add up to the number of (observation, action) rows")
     ends = np.cumsum(lengths)
     return [_episode(obs[e - n:e], actions[e - n:e]) for n, e in zip(lengths, ends)]
 
@@ -100,7 +102,7 @@ def _load_hdf5(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
                                f["episode_starts"][()] if "episode_starts" in f else None)
         groups = sorted(k for k in f if isinstance(f[k], h5py.Group) and "actions" in f[k])
         if not groups:
-            raise ValueError(f"{path}: no observations/actions datasets and no episode groups")
+            raise UserError(f"{path}: no observations/actions datasets and no episode groups")
         return [_episode(f[g]["observations"][()], f[g]["actions"][()]) for g in groups]
 
 
@@ -113,7 +115,7 @@ def _load_minari(dataset_id: str) -> list[tuple[np.ndarray, np.ndarray]]:
     for ep in dataset.iterate_episodes():
         if isinstance(ep.observations, dict):
             # ValueError (not TypeError): the CLI reports it as a bad dataset, like the other checks.
-            raise ValueError(f"{dataset_id}: dict observations are not supported (flatten them first)")  # noqa: TRY004
+            raise UserError(f"{dataset_id}: dict observations are not supported (flatten them first)")
         episodes.append(_episode(ep.observations, ep.actions))
     return episodes
 
@@ -126,11 +128,11 @@ def load_demos(source: str | Path, num: int | None = None) -> Demos:
     elif path.suffix in (".h5", ".hdf5"):
         episodes = _load_hdf5(path)
     elif path.exists():
-        raise ValueError(f"{path}: demos must be .npz, .h5/.hdf5 or a Minari dataset id")
+        raise UserError(f"{path}: demos must be .npz, .h5/.hdf5 or a Minari dataset id")
     else:
         episodes = _load_minari(str(source))
     if not episodes:
-        raise ValueError(f"{source}: no episodes")
+        raise UserError(f"{source}: no episodes")
     return Demos(episodes, str(source)).subset(num)
 
 
@@ -140,14 +142,14 @@ def check_spaces(demos: Demos, observation_space, action_space) -> None:
     act_dim = int(np.prod(action_space.shape))
     obs, actions = demos.obs, demos.actions
     if obs.shape[1] != obs_dim or actions.shape[1] != act_dim:
-        raise ValueError(f"demos have observations of size {obs.shape[1]} and actions of size {actions.shape[1]}; "
+        raise UserError(f"demos have observations of size {obs.shape[1]} and actions of size {actions.shape[1]}; "
                          f"the env has {obs_dim} and {act_dim}")
     low, high = np.asarray(action_space.low).ravel(), np.asarray(action_space.high).ravel()
     tol = 1e-4 * np.maximum(1.0, np.abs(np.concatenate([low, high])).max())
     if (actions < low - tol).any() or (actions > high + tol).any():
-        raise ValueError("demo actions leave the env's action space (are they normalized to [-1, 1]?)")
+        raise UserError("demo actions leave the env's action space (are they normalized to [-1, 1]?)")
     if not np.isfinite(obs).all() or not np.isfinite(actions).all():
-        raise ValueError("demos contain NaN or inf")
+        raise UserError("demos contain NaN or inf")
 
 
 def save_npz(path: str | Path, demos: Demos) -> None:

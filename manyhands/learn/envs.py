@@ -24,6 +24,7 @@ import gymnasium
 import numpy as np
 
 import manyhands  # noqa: F401  (registers the manyhands ids in this process, worker processes included)
+from manyhands.errors import UserError
 
 # Adroit v1 ids with the sign bug -> (site of the palm, how to find the other point).
 _ADROIT_SIGN_BUG: dict[str, str] = {
@@ -42,7 +43,7 @@ class AdroitDAPGRewardSign(gymnasium.Wrapper):
     def __init__(self, env: gymnasium.Env, task: str) -> None:
         super().__init__(env)
         if task not in ("door", "relocate", "hammer"):
-            raise ValueError(f"unknown Adroit task {task!r}")
+            raise UserError(f"unknown Adroit task {task!r}")
         self.task = task
 
     def _palm_distance(self) -> float:
@@ -105,7 +106,7 @@ class EnvSpec:
         else:
             steps = spec.max_episode_steps
         if steps is None:
-            raise ValueError(f"{self.env_id} has no time limit: give max_episode_steps")
+            raise UserError(f"{self.env_id} has no time limit: give max_episode_steps")
         return int(steps)
 
     def to_dict(self) -> dict[str, Any]:

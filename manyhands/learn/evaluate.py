@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.learn.envs import EnvSpec
 from manyhands.learn.policies import policy_arrays
 from manyhands.learn.runner import load_policy
@@ -24,7 +25,7 @@ def evaluate(run_dir: Path, episodes: int = 50, deterministic: bool = True, work
              seed: int | None = None, env: EnvSpec | None = None) -> dict[str, Any]:
     """Run ``episodes`` episodes of the run's policy; returns success_rate, mean_return, episodes and more."""
     if episodes < 1:
-        raise ValueError("episodes must be >= 1")
+        raise UserError("episodes must be >= 1")
     config, policy = load_policy(run_dir)
     spec = env or config.env
     seed = config.seed if seed is None else seed

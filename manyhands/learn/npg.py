@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from manyhands.errors import UserError
 from manyhands.learn.policies import GaussianMLPPolicy, ValueMLP, flat_params, set_flat_params
 from manyhands.learn.sampler import Trajectory
 
@@ -54,9 +55,9 @@ class NPGArgs:
 
     def __post_init__(self) -> None:
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
-            raise ValueError(f"gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
+            raise UserError(f"gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
         if self.step_size <= 0 or self.cg_iters < 1 or self.cg_damping < 0 or self.fisher_subsample < 1:
-            raise ValueError("step_size, cg_iters and fisher_subsample must be positive, cg_damping non-negative")
+            raise UserError("step_size, cg_iters and fisher_subsample must be positive, cg_damping non-negative")
 
 
 @dataclass

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.learn.runner import load_config
 
 
@@ -51,7 +52,7 @@ def load_run(run_dir: Path) -> Run:
     with (run_dir / "progress.csv").open() as f:
         rows = list(csv.DictReader(f))
     if not rows:
-        raise ValueError(f"{run_dir}: progress.csv has no iterations yet")
+        raise UserError(f"{run_dir}: progress.csv has no iterations yet")
     its = np.array([int(r["iteration"]) for r in rows])
     returns = np.array([float(r["mean_return"]) for r in rows])
     success = np.array([float(r["success_rate"]) for r in rows])
@@ -158,7 +159,7 @@ def table_markdown(table: dict[str, dict[str, dict[str, dict[str, float]]]]) -> 
 def report(run_dirs: list[Path], out: Path, by: str = "algo", title: str = "") -> dict[str, Path]:
     """Write curves.png, table.md and table.json for ``run_dirs`` into ``out``."""
     if not run_dirs:
-        raise ValueError("no run directories given")
+        raise UserError("no run directories given")
     runs = [load_run(Path(d)) for d in run_dirs]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from manyhands.errors import UserError
 from manyhands.learn.bc import BCArgs, behaviour_clone
 from manyhands.learn.dapg import DAPG, DAPGArgs
 from manyhands.learn.demos import Demos, check_spaces, load_demos
@@ -97,13 +98,13 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
-            raise ValueError(f"unknown algorithm {self.algo!r}: choose from {', '.join(ALGOS)}")
+            raise UserError(f"unknown algorithm {self.algo!r}: choose from {', '.join(ALGOS)}")
         if self.algo in ("dapg", "bc") and not self.demos:
-            raise ValueError(f"{self.algo} needs demonstrations (--demos)")
+            raise UserError(f"{self.algo} needs demonstrations (--demos)")
         if self.iterations < 0 or self.trajectories_per_iter < 1 or self.checkpoint_every < 1:
-            raise ValueError("iterations >= 0, trajectories_per_iter >= 1 and checkpoint_every >= 1 are required")
+            raise UserError("iterations >= 0, trajectories_per_iter >= 1 and checkpoint_every >= 1 are required")
         if not isinstance(self.algo_args, _ARGS_CLASS[self.algo]):
-            raise ValueError(  # noqa: TRY004 (a bad configuration, reported like the other checks)
+            raise UserError(
                 f"{self.algo} takes {_ARGS_CLASS[self.algo].__name__}, got {type(self.algo_args).__name__}")
         self.out = Path(self.out)
 
@@ -288,11 +289,11 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, torc
     if resume:
         saved = load_config(run_dir)
         if saved.algo != config.algo or saved.env != config.env or saved.seed != config.seed:
-            raise ValueError(f"{run_dir}: --resume with a different algorithm, env or seed than the run's")
+            raise UserError(f"{run_dir}: --resume with a different algorithm, env or seed than the run's")
         saved.iterations = config.iterations  # resuming may extend a run
         config = saved
     elif _checkpoint_dir(run_dir) is not None:
-        raise ValueError(f"{run_dir} already holds a run: pass --resume or choose another --out")
+        raise UserError(f"{run_dir} already holds a run: pass --resume or choose another --out")
     (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=1))
 
     env = config.env.make()

@@ -25,6 +25,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.learn.envs import EnvSpec
 
 # Seed streams: training rollouts and evaluation episodes never share noise.
@@ -210,4 +211,4 @@ def make_sampler(spec: EnvSpec, backend: str = "local", workers: int | None = No
         return LocalSampler(spec, workers)
     if backend == "ray":
         return RaySampler(spec, workers, address)
-    raise ValueError(f"unknown backend {backend!r}: choose local or ray")
+    raise UserError(f"unknown backend {backend!r}: choose local or ray")

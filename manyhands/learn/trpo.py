@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
+from manyhands.errors import UserError
 from manyhands.learn.npg import NPG, NPGArgs, PolicyBatch
 from manyhands.learn.policies import set_flat_params
 
@@ -31,7 +32,7 @@ class TRPOArgs(NPGArgs):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.max_kl <= 0 or not 0 < self.backtrack_ratio < 1:
-            raise ValueError("max_kl must be positive and backtrack_ratio in (0, 1)")
+            raise UserError("max_kl must be positive and backtrack_ratio in (0, 1)")
 
 
 class TRPO(NPG):

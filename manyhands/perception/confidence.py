@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.hand.shape import N_SHAPE, SHAPE_BASIS, SHAPE_MEAN
 from manyhands.hand.skeleton import BASE_LANDMARKS, FINGER_LANDMARKS, WRIST
 
@@ -87,7 +88,7 @@ class ShapeConsistency:
         self.betas0 = np.asarray(betas0, dtype=float).reshape(N_SHAPE)
         self.sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (N_SHAPE,)).copy()
         if np.any(self.sigma <= 0):
-            raise ValueError("confidence sigma must be positive")
+            raise UserError("confidence sigma must be positive")
         self.distances0, jac = _model_distances_and_jacobian(self.betas0)
         # Ridge regression: the N(0, I) prior keeps unobservable components at s0.
         weight = 1.0 / noise_m**2

@@ -58,6 +58,7 @@ from typing import Any, Literal, Self
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.hand.skeleton import N_LANDMARKS
 from manyhands.perception.hand_model_file import resolve_hand_model
 from manyhands.perception.types import CameraFrame, LandmarkFrame
@@ -148,7 +149,7 @@ class HandDetector:
         one_cpu: bool = True,
     ) -> None:
         if hand not in ("Right", "Left", "any"):
-            raise ValueError(f"hand must be 'Right', 'Left' or 'any', got {hand!r}")
+            raise UserError(f"hand must be 'Right', 'Left' or 'any', got {hand!r}")
         self.model_path = resolve_hand_model(model_path)
         self.hand = hand
         self.mirrored = mirrored

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.geometry import mat_to_quat, quat_to_mat
 
 
 def lowpass_alpha(cutoff_hz: float, rate_hz: float) -> float:
     """Smoothing factor of a discrete first-order low-pass (RC) filter."""
     if cutoff_hz <= 0 or rate_hz <= 0:
-        raise ValueError("cutoff and rate must be positive")
+        raise UserError("cutoff and rate must be positive")
     rc = 1.0 / (2.0 * np.pi * cutoff_hz)
     dt = 1.0 / rate_hz
     return dt / (rc + dt)
@@ -32,7 +33,7 @@ class LowPassFilter:
         x = np.asarray(x, dtype=float)
         if self.value is None:
             if not np.all(np.isfinite(x)):
-                raise ValueError("the first sample of a low-pass filter must be finite")
+                raise UserError("the first sample of a low-pass filter must be finite")
             self.value = x.copy()
         else:
             ok = np.isfinite(x)
@@ -67,7 +68,7 @@ class RotationLowPass:
         rot = np.asarray(rot, dtype=float)
         if not np.all(np.isfinite(rot)):
             if self.quat is None:
-                raise ValueError("the first rotation of a filter must be finite")
+                raise UserError("the first rotation of a filter must be finite")
             return quat_to_mat(self.quat)
         q = mat_to_quat(rot)
         if self.quat is None:
@@ -116,7 +117,7 @@ class OneEuroFilter:
 
     def __init__(self, rate_hz: float, min_cutoff: float = 1.0, beta: float = 1.0, d_cutoff: float = 1.0):
         if rate_hz <= 0 or min_cutoff <= 0 or d_cutoff <= 0 or beta < 0:
-            raise ValueError("rate and cutoffs must be positive, beta >= 0")
+            raise UserError("rate and cutoffs must be positive, beta >= 0")
         self.rate_hz, self.min_cutoff, self.beta, self.d_cutoff = rate_hz, min_cutoff, beta, d_cutoff
         self.value: np.ndarray | None = None
         self._speed: np.ndarray | None = None
@@ -131,7 +132,7 @@ class OneEuroFilter:
         x = np.asarray(x, dtype=float)
         if self.value is None:
             if not np.all(np.isfinite(x)):
-                raise ValueError("the first sample of a One-Euro filter must be finite")
+                raise UserError("the first sample of a One-Euro filter must be finite")
             self.value, self._speed = x.copy(), np.zeros_like(x)
             return x.copy()
         if not np.all(np.isfinite(x)):
@@ -158,7 +159,7 @@ class RotationOneEuro:
         rot = np.asarray(rot, dtype=float)
         if not np.all(np.isfinite(rot)):
             if self._filter.value is None:
-                raise ValueError("the first rotation of a filter must be finite")
+                raise UserError("the first rotation of a filter must be finite")
             return quat_to_mat(self._filter.value)
         q = mat_to_quat(rot)
         if self._filter.value is not None and np.dot(q, self._filter.value) < 0:

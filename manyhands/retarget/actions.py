@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.perception.filters import filter_trajectory
 from manyhands.robots.base import PALM_ANGULAR_SPEED, PALM_LINEAR_SPEED
 from manyhands.sim.controllers import PalmVelocityController
@@ -57,9 +58,9 @@ class ActionConfig:
 
     def __post_init__(self) -> None:
         if self.root_twist not in ("pose", "joint"):
-            raise ValueError(f"root_twist must be 'pose' or 'joint', got {self.root_twist!r}")
+            raise UserError(f"root_twist must be 'pose' or 'joint', got {self.root_twist!r}")
         if self.cutoff_hz < 0:
-            raise ValueError(f"cutoff_hz must be >= 0, got {self.cutoff_hz}")
+            raise UserError(f"cutoff_hz must be >= 0, got {self.cutoff_hz}")
 
 
 @dataclass
@@ -132,7 +133,7 @@ class RobotModel:
             if int(self.model.actuator_gaintype[a]) != int(mujoco.mjtGain.mjGAIN_FIXED) or (
                 int(self.model.actuator_dyntype[a]) != int(mujoco.mjtDyn.mjDYN_NONE)
             ):
-                raise ValueError(f"actuator {m.actuator(a).name!r}: only fixed-gain, no-dynamics actuators are supported")
+                raise UserError(f"actuator {m.actuator(a).name!r}: only fixed-gain, no-dynamics actuators are supported")
         self.gain = self.model.actuator_gainprm[self.act_ids, 0].copy()
         self.bias = self.model.actuator_biasprm[self.act_ids, :3].copy()
         self._projection = self._force_projection(hand)
@@ -246,7 +247,7 @@ def compute_actions(
     dt = robot.control_dt
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != len(robot.joint_names) or len(q) < 2:
-        raise ValueError(f"q must have shape (N >= 2, {len(robot.joint_names)}), got {q.shape}")
+        raise UserError(f"q must have shape (N >= 2, {len(robot.joint_names)}), got {q.shape}")
     qf = lowpass(unwrap_angles(q, robot.hinge_columns), config.cutoff_hz, dt)
     qd, qdd = finite_differences(qf, dt)
     tau, force, residual, length, _ = robot.inverse_dynamics(qf, qd, qdd)

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from manyhands.errors import UserError
+
 # Collision bits of the clearance models: robot geoms are found by obstacle
 # geoms only, so hand self-contacts and obstacle-obstacle pairs never show up.
 ROBOT_AFFINITY = 2
@@ -61,9 +63,9 @@ class ObjectTrack:
     def __post_init__(self) -> None:
         n = len(self.hand_distance)
         if self.body_pos.shape != (n, len(self.bodies), 3) or self.body_rot.shape != (n, len(self.bodies), 3, 3):
-            raise ValueError("ObjectTrack: body poses must be (T, B, 3) and (T, B, 3, 3) for T distances")
+            raise UserError("ObjectTrack: body poses must be (T, B, 3) and (T, B, 3, 3) for T distances")
         if any(not 0 <= g.body < len(self.bodies) for g in self.geoms):
-            raise ValueError("ObjectTrack: a geom names a body the track does not have")
+            raise UserError("ObjectTrack: a geom names a body the track does not have")
 
     @property
     def n_frames(self) -> int:

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.hand.shape import HandShape
 from manyhands.hand.skeleton import FINGERS, LANDMARK_NAMES
 from manyhands.robots.base import RobotHand
@@ -94,7 +95,7 @@ class RetargetConfig:
 
     def __post_init__(self) -> None:
         if not self.hand:
-            raise ValueError("RetargetConfig.hand must name a hand")
+            raise UserError("RetargetConfig.hand must name a hand")
         for name in (
             "tip_weight",
             "middle_weight",
@@ -109,36 +110,36 @@ class RetargetConfig:
             "clearance_weight",
         ):
             if getattr(self, name) < 0:
-                raise ValueError(f"RetargetConfig.{name} must be >= 0, got {getattr(self, name)}")
+                raise UserError(f"RetargetConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.scale is not None and not self.scale > 0:
-            raise ValueError(f"RetargetConfig.scale must be > 0, got {self.scale}")
+            raise UserError(f"RetargetConfig.scale must be > 0, got {self.scale}")
         if self.pinch_weight <= 0:
-            raise ValueError(f"RetargetConfig.pinch_weight must be > 0, got {self.pinch_weight}")
+            raise UserError(f"RetargetConfig.pinch_weight must be > 0, got {self.pinch_weight}")
         for name in ("max_iters", "cold_iters", "online_max_iters"):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"RetargetConfig.{name} must be >= 1, got {getattr(self, name)}")
+                raise UserError(f"RetargetConfig.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("tol", "rtol", "online_tol", "online_rtol"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"RetargetConfig.{name} must be > 0, got {getattr(self, name)}")
+                raise UserError(f"RetargetConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.online_time_budget_ms is not None and self.online_time_budget_ms <= 0:
-            raise ValueError("RetargetConfig.online_time_budget_ms must be > 0 or None")
+            raise UserError("RetargetConfig.online_time_budget_ms must be > 0 or None")
         if any(v is not None and len(v) != 3 for v in (self.palm_offset, self.arm_origin)):
-            raise ValueError("RetargetConfig.palm_offset and arm_origin are 3-vectors")
+            raise UserError("RetargetConfig.palm_offset and arm_origin are 3-vectors")
         for landmark, weight in self.weights.items():
             if landmark not in LANDMARK_NAMES and landmark != "palm":
-                raise ValueError(f"RetargetConfig.weights: unknown landmark {landmark!r}")
+                raise UserError(f"RetargetConfig.weights: unknown landmark {landmark!r}")
             if weight < 0:
-                raise ValueError(f"RetargetConfig.weights[{landmark!r}] must be >= 0, got {weight}")
+                raise UserError(f"RetargetConfig.weights[{landmark!r}] must be >= 0, got {weight}")
         if self.keypoints is not None:
             if not self.keypoints:
-                raise ValueError("RetargetConfig.keypoints is empty")
+                raise UserError("RetargetConfig.keypoints is empty")
             for pair in self.keypoints:
                 if len(pair) != 2:
-                    raise ValueError(f"RetargetConfig.keypoints: {pair!r} is not a (site, landmark) pair")
+                    raise UserError(f"RetargetConfig.keypoints: {pair!r} is not a (site, landmark) pair")
                 if pair[1] not in LANDMARK_NAMES and pair[1] != "palm":
-                    raise ValueError(f"RetargetConfig.keypoints: unknown landmark {pair[1]!r}")
+                    raise UserError(f"RetargetConfig.keypoints: unknown landmark {pair[1]!r}")
             if not any(lm == "palm" for _, lm in self.keypoints):
-                raise ValueError("RetargetConfig.keypoints must include the palm (it anchors the root)")
+                raise UserError("RetargetConfig.keypoints must include the palm (it anchors the root)")
 
     # ------------------------------------------------------------------ loading
 
@@ -148,7 +149,7 @@ class RetargetConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ValueError(f"RetargetConfig: unknown fields {unknown}")
+            raise UserError(f"RetargetConfig: unknown fields {unknown}")
         data = dict(data)
         if data.get("keypoints") is not None:
             kp = data["keypoints"]
@@ -170,7 +171,7 @@ class RetargetConfig:
         with open(path, encoding="utf-8") as f:
             data = yaml.safe_load(f) or {}
         if not isinstance(data, dict):  # a malformed file is bad input (the CLI reports ValueErrors)
-            raise ValueError(f"{path}: a retarget config is a mapping of field names")  # noqa: TRY004
+            raise UserError(f"{path}: a retarget config is a mapping of field names")
         return cls.from_dict(data)
 
     def to_dict(self) -> dict[str, Any]:
@@ -195,7 +196,7 @@ class RetargetConfig:
         operator's grasp is shrunk more onto a small robot hand.
         """
         if hand.name != self.hand:
-            raise ValueError(f"config is for hand {self.hand!r}, not {hand.name!r}")
+            raise UserError(f"config is for hand {self.hand!r}, not {hand.name!r}")
         keypoints = self.keypoints
         if keypoints is None:
             keypoints = tuple((k.site, k.landmark) for k in hand.keypoints)
@@ -206,10 +207,10 @@ class RetargetConfig:
             if landmark_finger(lm) is None or landmark_finger(lm) in hand.fingers
         )
         if not any(lm == "palm" for _, lm in keypoints):
-            raise ValueError(f"hand {hand.name!r}: no palm keypoint to anchor the root")
+            raise UserError(f"hand {hand.name!r}: no palm keypoint to anchor the root")
         missing = [s for s, _ in keypoints if hand.spec.site(s) is None]
         if missing:
-            raise ValueError(f"hand {hand.name!r}: the model has no site named {missing}")
+            raise UserError(f"hand {hand.name!r}: the model has no site named {missing}")
         scale = self.scale if self.scale is not None else default_scale(hand, keypoints, operator)
         offset = self.palm_offset
         if offset is None:

@@ -22,6 +22,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.retarget.clearance import OBSTACLE_TYPE, ObstacleGeom, add_obstacles
 from manyhands.robots.base import RobotHand
 
@@ -35,12 +36,12 @@ def _resolve_couplings(hand: RobotHand, names: Sequence[str]) -> dict[str, tuple
         # A master may itself follow another joint: compose the affine maps.
         while master in direct:
             if master in seen:
-                raise ValueError(f"hand {hand.name!r}: coupling cycle through {master!r}")
+                raise UserError(f"hand {hand.name!r}: coupling cycle through {master!r}")
             seen.add(master)
             m2, mult2, off2 = direct[master]
             master, mult, off = m2, mult * mult2, mult * off2 + off
         if joint in names and master not in names:
-            raise ValueError(
+            raise UserError(
                 f"hand {hand.name!r}: joint {joint!r} follows {master!r}, which is not optimized"
             )
         resolved[joint] = (master, mult, off)
@@ -82,7 +83,7 @@ class HandKinematics:
             slide = int(mujoco.mjtJoint.mjJNT_SLIDE)
             self.slide_names = tuple(j for j in hand.root_joints if int(m.jnt_type[m.joint(j).id]) == slide)
             if include_root or hand.mounting != "flying" or not self.slide_names:
-                raise ValueError(f"hand {hand.name!r}: root slack needs a flying root solved apart from the fingers")
+                raise UserError(f"hand {hand.name!r}: root slack needs a flying root solved apart from the fingers")
         self.joint_names: tuple[str, ...] = (
             (tuple(hand.root_joints) if include_root else ()) + self.slide_names + tuple(hand.all_finger_joints)
         )
@@ -107,7 +108,7 @@ class HandKinematics:
         scalar = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
         bad = [j.name for j in joints if int(m.jnt_type[j.id]) not in scalar]
         if bad:
-            raise ValueError(f"hand {hand.name!r}: only hinge and slide joints can be retargeted, not {bad}")
+            raise UserError(f"hand {hand.name!r}: only hinge and slide joints can be retargeted, not {bad}")
         self.qpos_adr = np.array([j.qposadr[0] for j in joints], dtype=int)
         dof_adr = np.array([j.dofadr[0] for j in joints], dtype=int)
         # MuJoCo's (3, nv) Jacobian @ dof_expand = the Jacobian over x.
@@ -145,7 +146,7 @@ class HandKinematics:
             a, b = sorted(((jlo - off) / mult, (jhi - off) / mult))
             lo[k], hi[k] = max(lo[k], a), min(hi[k], b)
         if np.any(lo > hi):
-            raise ValueError(f"hand {self.hand.name!r}: couplings leave a joint no feasible range")
+            raise UserError(f"hand {self.hand.name!r}: couplings leave a joint no feasible range")
         return lo, hi
 
     def reset(self) -> None:

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.hand.fitting import mirror_left
 from manyhands.hand.skeleton import LANDMARK_NAMES, N_LANDMARKS
 from manyhands.retarget.config import MODES, RetargetConfig
@@ -71,7 +72,7 @@ class OnlineRetargeter:
         from manyhands.robots.registry import build_hand
 
         if mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+            raise UserError(f"mode must be one of {MODES}, got {mode!r}")
         self.hand = build_hand(hand) if isinstance(hand, str) else hand
         self.config = (config or RetargetConfig(hand=self.hand.name)).resolve(self.hand)
         self.mode = mode
@@ -126,7 +127,7 @@ class OnlineRetargeter:
         """Landmarks (21, 3) in the fitted wrist frame, and their palm centre (3,)."""
         lm = np.asarray(landmarks, dtype=float)
         if lm.shape != (N_LANDMARKS, 3):
-            raise ValueError(f"landmarks must be (21, 3), got {lm.shape}")
+            raise UserError(f"landmarks must be (21, 3), got {lm.shape}")
         if self.left:
             lm = mirror_left(lm)
         pos, rot = wrist_frame_one(lm)
@@ -212,7 +213,7 @@ class OnlineRetargeter:
         """Run :meth:`retarget` over landmarks (T, 21, 3), as a live stream would; per-frame times included."""
         landmarks = np.asarray(landmarks, dtype=float)
         if landmarks.ndim != 3 or landmarks.shape[1:] != (N_LANDMARKS, 3):
-            raise ValueError(f"landmarks must be (T, 21, 3), got {landmarks.shape}")
+            raise UserError(f"landmarks must be (T, 21, 3), got {landmarks.shape}")
         if reset:
             self.reset()
         n = landmarks.shape[0]

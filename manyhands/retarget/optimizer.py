@@ -51,6 +51,7 @@ import mujoco
 import numpy as np
 from scipy.linalg.lapack import dposv
 
+from manyhands.errors import UserError
 from manyhands.hand.fitting import PALM_LANDMARKS, _kabsch, _model_palm
 from manyhands.hand.shape import HandShape
 from manyhands.hand.skeleton import BASE_LANDMARKS, LANDMARK_NAMES, N_LANDMARKS
@@ -139,7 +140,7 @@ class KeypointProblem:
         clearance_weight: float = 0.0,
     ) -> None:
         if kin.include_root:
-            raise ValueError(
+            raise UserError(
                 "KeypointProblem works over finger joints; build the kinematics without the root"
             )
         self.kin = kin
@@ -147,7 +148,7 @@ class KeypointProblem:
         self.weights = np.asarray(weights, dtype=float)
         n_rows, n_sites = len(task), len(kin.site_ids)
         if not (len(origin) == n_rows == len(self.weights)):
-            raise ValueError("task, origin and weights must have one entry per residual row")
+            raise UserError("task, origin and weights must have one entry per residual row")
         # The root stays at qpos0, so the world -> root-frame map is fixed: fold it
         # into the row-selection matrix once instead of transforming every frame.
         kin.reset()
@@ -426,22 +427,22 @@ class SourceKeypoints:
 
     def __post_init__(self) -> None:
         if not self.positions:
-            raise ValueError("a source needs at least one keypoint track")
+            raise UserError("a source needs at least one keypoint track")
         self.positions = {k: np.asarray(v, dtype=float) for k, v in self.positions.items()}
         lengths = {v.shape[0] for v in self.positions.values()}
         if len(lengths) != 1 or any(v.ndim != 2 or v.shape[1] != 3 for v in self.positions.values()):
-            raise ValueError("every source track must be (T, 3) with the same T")
+            raise UserError("every source track must be (T, 3) with the same T")
         unknown = [k for k in self.positions if k not in LANDMARK_NAMES and k != "palm"]
         if unknown:
-            raise ValueError(f"unknown source keypoint names {unknown}")
+            raise UserError(f"unknown source keypoint names {unknown}")
         if (self.wrist_pos is None) != (self.wrist_rot is None):
-            raise ValueError("give both wrist_pos and wrist_rot, or neither")
+            raise UserError("give both wrist_pos and wrist_rot, or neither")
         if self.wrist_pos is not None:
             self.wrist_pos = np.asarray(self.wrist_pos, dtype=float)
             self.wrist_rot = np.asarray(self.wrist_rot, dtype=float)
             t = self.n_frames
             if self.wrist_pos.shape != (t, 3) or self.wrist_rot.shape != (t, 3, 3):
-                raise ValueError(f"wrist_pos must be ({t}, 3) and wrist_rot ({t}, 3, 3)")
+                raise UserError(f"wrist_pos must be ({t}, 3) and wrist_rot ({t}, 3, 3)")
 
     @property
     def n_frames(self) -> int:
@@ -464,7 +465,7 @@ class SourceKeypoints:
         """Tracks from an array (T, K, 3) and its K names."""
         keypoints = np.asarray(keypoints, dtype=float)
         if keypoints.ndim != 3 or keypoints.shape[1:] != (len(names), 3):
-            raise ValueError(f"keypoints must be (T, {len(names)}, 3), got {keypoints.shape}")
+            raise UserError(f"keypoints must be (T, {len(names)}, 3), got {keypoints.shape}")
         return cls({n: keypoints[:, i] for i, n in enumerate(names)}, wrist_pos, wrist_rot)
 
     @classmethod
@@ -472,7 +473,7 @@ class SourceKeypoints:
         """Tracks from MediaPipe landmarks (T, 21, 3); no wrist pose (it is fitted)."""
         landmarks = np.asarray(landmarks, dtype=float)
         if landmarks.ndim != 3 or landmarks.shape[1:] != (N_LANDMARKS, 3):
-            raise ValueError(f"landmarks must be (T, 21, 3), got {landmarks.shape}")
+            raise UserError(f"landmarks must be (T, 21, 3), got {landmarks.shape}")
         return cls.from_array(landmarks, LANDMARK_NAMES)
 
     def wrist(self) -> tuple[np.ndarray, np.ndarray]:
@@ -481,7 +482,7 @@ class SourceKeypoints:
             return self.wrist_pos, self.wrist_rot
         missing = [LANDMARK_NAMES[i] for i in PALM_LANDMARKS if LANDMARK_NAMES[i] not in self.positions]
         if missing:
-            raise ValueError(f"no wrist pose given and the palm landmarks {missing} are missing to fit one")
+            raise UserError(f"no wrist pose given and the palm landmarks {missing} are missing to fit one")
         # wrist_frame reads the palm landmarks by index: scatter them into a 21-landmark array.
         full = np.zeros((self.n_frames, N_LANDMARKS, 3))
         for i in PALM_LANDMARKS:
@@ -495,7 +496,7 @@ class SourceKeypoints:
         if "palm" not in out:
             knuckles = [LANDMARK_NAMES[i] for i in _KNUCKLES]
             if any(k not in out for k in knuckles):
-                raise ValueError(f"no palm track and the knuckles {knuckles} are missing to place one")
+                raise UserError(f"no palm track and the knuckles {knuckles} are missing to place one")
             full = np.zeros((self.n_frames, N_LANDMARKS, 3))
             for i in _KNUCKLES:
                 full[:, i] = out[LANDMARK_NAMES[i]]
@@ -509,7 +510,7 @@ def source_from_customized(hand: RobotHand, qpos: np.ndarray) -> SourceKeypoints
     data = mujoco.MjData(model)
     qpos = np.atleast_2d(np.asarray(qpos, dtype=float))
     if qpos.shape[1] != model.nq:
-        raise ValueError(f"qpos must be (T, {model.nq}) for hand {hand.name!r}, got {qpos.shape}")
+        raise UserError(f"qpos must be (T, {model.nq}) for hand {hand.name!r}, got {qpos.shape}")
     names = [
         lm for lm in LANDMARK_NAMES + ("palm",) if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, lm) >= 0
     ]
@@ -707,7 +708,7 @@ def _as_source(
         if array.ndim == 3 and array.shape[1] == N_LANDMARKS:
             names = LANDMARK_NAMES
         else:
-            raise ValueError("an array source (T, K, 3) needs its K keypoint names")
+            raise UserError("an array source (T, K, 3) needs its K keypoint names")
     return SourceKeypoints.from_array(array, tuple(names), wrist_pos, wrist_rot)
 
 
@@ -732,7 +733,7 @@ def palm_anchored_targets(
     palm = local["palm"]
     missing = [lm for lm in landmarks if lm not in local]
     if missing:
-        raise ValueError(f"the source has no track for the keypoints {missing}")
+        raise UserError(f"the source has no track for the keypoints {missing}")
     return anchor + scale * np.stack([local[lm] - palm for lm in landmarks], axis=1)
 
 
@@ -779,9 +780,9 @@ def retarget_trajectory(
     landmarks = tuple(lm for _, lm in config.keypoints)
     sites = tuple(s for s, _ in config.keypoints)
     if objects is not None and not src.has_wrist:
-        raise ValueError("object clearance needs the wrist pose (the object is placed relative to it)")
+        raise UserError("object clearance needs the wrist pose (the object is placed relative to it)")
     if objects is not None and objects.n_frames != src.n_frames:
-        raise ValueError(f"the object track has {objects.n_frames} frames, the source {src.n_frames}")
+        raise UserError(f"the object track has {objects.n_frames} frames, the source {src.n_frames}")
     problem = position_problem(hand, config, objects)
     kin = problem.kin
 

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from manyhands.errors import UserError
+
 # Per-step info entries kept (booleans of the task's judgement).
 INFO_KEYS = ("success", "stage1", "stage2", "unstable")
 
@@ -45,7 +47,7 @@ def replay_actions(env, seed: int | None, actions: np.ndarray, qpos_ids: np.ndar
     raw = env.unwrapped
     actions = np.asarray(actions)
     if actions.ndim != 2 or actions.shape[1] != raw.action_space.shape[0]:
-        raise ValueError(f"actions must be (T, {raw.action_space.shape[0]}), got {actions.shape}")
+        raise UserError(f"actions must be (T, {raw.action_space.shape[0]}), got {actions.shape}")
     n = len(actions)
     obs, info = env.reset(seed=seed)
     observations = np.empty((n + 1, obs.shape[0]), dtype=np.float32)

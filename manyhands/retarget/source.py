@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 
 from manyhands.data.recording import Episode
+from manyhands.errors import UserError
 from manyhands.hand.skeleton import LANDMARK_NAMES
 from manyhands.retarget.clearance import ObjectTrack, hand_object_distance, obstacle_geoms
 
@@ -96,12 +97,12 @@ def source_hand(episode: Episode):
 
     meta = episode.metadata
     if recorded_hand(episode) != "customized":
-        raise ValueError(
+        raise UserError(
             f"{episode.path}: recorded with the {recorded_hand(episode)!r} hand; translation reads the "
             "customized hand's keypoints, so it needs customized-hand episodes"
         )
     if meta.betas is None and not meta.hand_mjcf:
-        raise ValueError(f"{episode.path}: neither betas nor the hand's MJCF are stored; cannot rebuild the hand")
+        raise UserError(f"{episode.path}: neither betas nor the hand's MJCF are stored; cannot rebuild the hand")
     hand = build_customized_hand(HandShape(meta.betas) if meta.betas is not None else None)
     if meta.hand_mjcf:
         # The stored MJCF is the hand that was actually simulated; the betas are
@@ -148,7 +149,7 @@ def resimulate_states(episode: Episode, env, commands: str = "session") -> tuple
     amplify it, so :func:`extract_source` tries both.
     """
     if commands not in RESIMULATIONS:
-        raise ValueError(f"commands must be one of {RESIMULATIONS}, got {commands!r}")
+        raise UserError(f"commands must be one of {RESIMULATIONS}, got {commands!r}")
     meta = episode.metadata
     model, hand = env.model, env.hand
     steps = episode.steps
@@ -200,14 +201,14 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
     fingers would only touch the object.
     """
     if finger_pose not in FINGER_POSES:
-        raise ValueError(f"finger_pose must be one of {FINGER_POSES}, got {finger_pose!r}")
+        raise UserError(f"finger_pose must be one of {FINGER_POSES}, got {finger_pose!r}")
     meta = episode.metadata
     env = env if env is not None else rebuild_scene(episode)
     model = env.model
     states = np.asarray(episode.steps["state"], dtype=float)
     size = mujoco.mj_stateSize(model, meta.state_spec)
     if states.ndim != 2 or states.shape[1] != size:
-        raise ValueError(
+        raise UserError(
             f"{episode.path}: recorded states have shape {states.shape}, the rebuilt scene needs (T, {size}); "
             "the hand or the task changed since the recording"
         )
@@ -221,7 +222,7 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
             if other_error < error:
                 states, error, method = other, other_error, "targets"
         if not error <= RESIMULATION_TOLERANCE:
-            raise ValueError(
+            raise UserError(
                 f"{episode.path}: {int(stale.sum())} of {len(stale)} recorded states are stale and re-simulating "
                 f"the recorded targets does not reproduce the others (max difference {error:.3g})"
             )
@@ -266,7 +267,7 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
         object_pos[t] = data.xpos[obj_id]
     gap = float(np.linalg.norm(object_pos[1] - object_pos[0])) if n > 1 else 0.0
     if gap > SCENE_TOLERANCE:
-        raise ValueError(
+        raise UserError(
             f"{episode.path}: reset(seed={meta.seed}) puts the object {1000 * gap:.1f} mm from where the "
             "recording had it; the task's randomization changed since the recording"
         )

@@ -31,6 +31,7 @@ import mujoco
 import numpy as np
 
 from manyhands.data.recording import list_episodes, read_episode
+from manyhands.errors import UserError
 from manyhands.retarget.actions import (
     ActionConfig,
     RobotModel,
@@ -154,7 +155,7 @@ def retarget_source(source: SourceTrajectory, env, robot: RobotModel, config=Non
     index = {name: i for i, name in enumerate(result.joint_names)}
     missing = [n for n in robot.joint_names if n not in index]
     if missing:
-        raise ValueError(f"hand {hand.name!r}: the retargeting result lacks the joints {missing}")
+        raise UserError(f"hand {hand.name!r}: the retargeting result lacks the joints {missing}")
     return result.q[:, [index[n] for n in robot.joint_names]], np.asarray(result.keypoint_error)
 
 

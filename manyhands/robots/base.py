@@ -16,6 +16,7 @@ from typing import Literal
 import mujoco
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.hand.skeleton import FINGERS, LANDMARK_NAMES
 
 ROOT_BODY = "hand_root"
@@ -36,7 +37,7 @@ class Keypoint:
 
     def __post_init__(self) -> None:
         if self.landmark not in LANDMARK_NAMES and self.landmark != "palm":
-            raise ValueError(f"keypoint {self.site!r}: unknown landmark {self.landmark!r}")
+            raise UserError(f"keypoint {self.site!r}: unknown landmark {self.landmark!r}")
 
 
 @dataclass(frozen=True)
@@ -77,9 +78,9 @@ class RobotHand:
     def __post_init__(self) -> None:
         unknown = [f for f in self.fingers if f not in FINGERS]
         if unknown:
-            raise ValueError(f"hand {self.name!r}: unknown finger names {unknown}")
+            raise UserError(f"hand {self.name!r}: unknown finger names {unknown}")
         if len(self.finger_joints) != len(self.fingers):
-            raise ValueError(
+            raise UserError(
                 f"hand {self.name!r}: {len(self.fingers)} fingers but joints for "
                 f"{len(self.finger_joints)}"
             )
@@ -122,7 +123,7 @@ def check_names(spec: mujoco.MjSpec, hand: str, kind: str, names) -> None:
     lookup = {"body": spec.body, "joint": spec.joint, "site": spec.site, "actuator": spec.actuator}[kind]
     missing = [n for n in names if lookup(n) is None]
     if missing:
-        raise ValueError(f"hand {hand!r}: the model has no {kind} named {', '.join(map(repr, missing))}")
+        raise UserError(f"hand {hand!r}: the model has no {kind} named {', '.join(map(repr, missing))}")
 
 
 def add_flying_root(

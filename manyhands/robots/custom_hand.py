@@ -46,6 +46,7 @@ import mujoco
 import numpy as np
 import yaml
 
+from manyhands.errors import UserError
 from manyhands.hand.skeleton import FINGERS, LANDMARK_NAMES
 from manyhands.robots import mjcf_utils as mu
 from manyhands.robots.base import ROOT_BODY, Coupling, Keypoint, RobotHand, add_flying_root
@@ -63,16 +64,16 @@ def _vec3(value: Any, what: str) -> tuple[float, float, float]:
     try:
         out = tuple(float(v) for v in value)
     except (TypeError, ValueError):
-        raise ValueError(f"{what}: expected three numbers, got {value!r}") from None
+        raise UserError(f"{what}: expected three numbers, got {value!r}") from None
     if len(out) != 3:
-        raise ValueError(f"{what}: expected three numbers, got {value!r}")
+        raise UserError(f"{what}: expected three numbers, got {value!r}")
     return out  # type: ignore[return-value]
 
 
 def _direction(value: Any, what: str) -> tuple[float, float, float]:
     vec = mu.parse_axis(value) if isinstance(value, str) else np.asarray(_vec3(value, what))
     if np.linalg.norm(vec) < 1e-9:
-        raise ValueError(f"{what}: the direction must not be zero")
+        raise UserError(f"{what}: the direction must not be zero")
     return tuple(float(v) for v in vec / np.linalg.norm(vec))  # type: ignore[return-value]
 
 
@@ -88,12 +89,12 @@ class KeypointConfig:
 
     def __post_init__(self) -> None:
         if self.landmark not in _VALID_LANDMARKS:
-            raise ValueError(
+            raise UserError(
                 f"keypoint {self.site or self.body!r}: unknown landmark {self.landmark!r} "
                 f"(expected one of {', '.join(LANDMARK_NAMES)} or 'palm')"
             )
         if (self.site is None) == (self.body is None):
-            raise ValueError(f"keypoint for landmark {self.landmark!r}: give exactly one of 'site' or 'body'")
+            raise UserError(f"keypoint for landmark {self.landmark!r}: give exactly one of 'site' or 'body'")
 
     @property
     def site_name(self) -> str:
@@ -122,11 +123,11 @@ class ActuatorConfig:
 
     def __post_init__(self) -> None:
         if self.kp <= 0:
-            raise ValueError(f"actuators: kp must be positive, got {self.kp}")
+            raise UserError(f"actuators: kp must be positive, got {self.kp}")
         if self.dampratio < 0:
-            raise ValueError(f"actuators: dampratio must be >= 0, got {self.dampratio}")
+            raise UserError(f"actuators: dampratio must be >= 0, got {self.dampratio}")
         if self.force_limit is not None and self.force_limit <= 0:
-            raise ValueError(f"actuators: force_limit must be positive, got {self.force_limit}")
+            raise UserError(f"actuators: force_limit must be positive, got {self.force_limit}")
 
 
 @dataclass(frozen=True)
@@ -155,59 +156,59 @@ class HandConfig:
 
     def __post_init__(self) -> None:
         if not self.name or not isinstance(self.name, str):
-            raise ValueError("hand config: 'name' must be a non-empty string")
+            raise UserError("hand config: 'name' must be a non-empty string")
         where = f"hand {self.name!r}"
         if not Path(self.model).is_file():
-            raise ValueError(f"{where}: model file {str(self.model)!r} does not exist")
+            raise UserError(f"{where}: model file {str(self.model)!r} does not exist")
         names = [f for f, _ in self.fingers]
         if not 2 <= len(names) <= len(FINGERS):
-            raise ValueError(f"{where}: expected 2 to {len(FINGERS)} fingers (thumb first), got {len(names)}: {names}")
+            raise UserError(f"{where}: expected 2 to {len(FINGERS)} fingers (thumb first), got {len(names)}: {names}")
         unknown = [f for f in names if f not in FINGERS]
         if unknown:
-            raise ValueError(f"{where}: unknown finger names {unknown} (expected among {', '.join(FINGERS)})")
+            raise UserError(f"{where}: unknown finger names {unknown} (expected among {', '.join(FINGERS)})")
         if len(set(names)) != len(names):
-            raise ValueError(f"{where}: a finger is listed twice: {names}")
+            raise UserError(f"{where}: a finger is listed twice: {names}")
         if names[0] != "thumb":
-            raise ValueError(f"{where}: fingers must be listed thumb first, got {names}")
+            raise UserError(f"{where}: fingers must be listed thumb first, got {names}")
         if names != sorted(names, key=FINGERS.index):
-            raise ValueError(f"{where}: fingers must follow the order {', '.join(FINGERS)}, got {names}")
+            raise UserError(f"{where}: fingers must follow the order {', '.join(FINGERS)}, got {names}")
         for finger, joints in self.fingers:
             if not joints:
-                raise ValueError(f"{where}: finger {finger!r} has no joints")
+                raise UserError(f"{where}: finger {finger!r} has no joints")
         all_joints = [j for _, joints in self.fingers for j in joints]
         repeated = sorted({j for j in all_joints if all_joints.count(j) > 1})
         if repeated:
-            raise ValueError(f"{where}: joints listed in more than one place: {repeated}")
+            raise UserError(f"{where}: joints listed in more than one place: {repeated}")
         if self.dof_per_finger is not None:
             if len(self.dof_per_finger) != len(self.fingers):
-                raise ValueError(
+                raise UserError(
                     f"{where}: dof_per_finger lists {len(self.dof_per_finger)} fingers but 'fingers' has "
                     f"{len(self.fingers)}"
                 )
             actual = tuple(len(j) for _, j in self.fingers)
             if tuple(self.dof_per_finger) != actual:
-                raise ValueError(f"{where}: dof_per_finger {list(self.dof_per_finger)} != joints per finger {list(actual)}")
+                raise UserError(f"{where}: dof_per_finger {list(self.dof_per_finger)} != joints per finger {list(actual)}")
         sites = [k.site_name for k in self.keypoints]
         if "palm" in sites or any(k.landmark == "palm" for k in self.keypoints):
-            raise ValueError(f"{where}: the palm keypoint is added from palm_body/palm_pos; do not list it")
+            raise UserError(f"{where}: the palm keypoint is added from palm_body/palm_pos; do not list it")
         if len(set(sites)) != len(sites):
-            raise ValueError(f"{where}: two keypoints use the same site: {sites}")
+            raise UserError(f"{where}: two keypoints use the same site: {sites}")
         landmarks = [k.landmark for k in self.keypoints]
         if len(set(landmarks)) != len(landmarks):
-            raise ValueError(f"{where}: a landmark is used by two keypoints: {landmarks}")
+            raise UserError(f"{where}: a landmark is used by two keypoints: {landmarks}")
         coupled = [c.joint for c in self.couplings]
         bad = [c for c in coupled if c not in all_joints]
         if bad:
-            raise ValueError(f"{where}: coupled joints {bad} are not finger joints")
+            raise UserError(f"{where}: coupled joints {bad} are not finger joints")
         if len(set(coupled)) != len(coupled):
-            raise ValueError(f"{where}: a joint is coupled twice: {coupled}")
+            raise UserError(f"{where}: a joint is coupled twice: {coupled}")
         overlap = sorted(set(self.remove_joints) & set(all_joints))
         if overlap:
-            raise ValueError(f"{where}: finger joints {overlap} are also in remove_joints")
+            raise UserError(f"{where}: finger joints {overlap} are also in remove_joints")
         if self.armature < 0:
-            raise ValueError(f"{where}: armature must be >= 0")
+            raise UserError(f"{where}: armature must be >= 0")
         if abs(np.dot(self.distal, self.thumb)) > 0.99:
-            raise ValueError(f"{where}: frame.distal and frame.thumb must not be parallel")
+            raise UserError(f"{where}: frame.distal and frame.thumb must not be parallel")
 
     @property
     def finger_names(self) -> tuple[str, ...]:
@@ -218,29 +219,29 @@ class HandConfig:
     def from_dict(cls, data: dict, source_dir: Path | None = None) -> HandConfig:
         """Build a config from a parsed YAML mapping (relative model paths resolve against source_dir)."""
         if not isinstance(data, dict):
-            raise ValueError(f"hand config: expected a mapping, got {type(data).__name__}")  # noqa: TRY004
+            raise UserError(f"hand config: expected a mapping, got {type(data).__name__}")
         unknown = sorted(set(data) - _TOP_KEYS)
         if unknown:
-            raise ValueError(f"hand config {data.get('name')!r}: unknown keys {unknown}")
+            raise UserError(f"hand config {data.get('name')!r}: unknown keys {unknown}")
         for key in ("name", "model", "base_body", "fingers", "keypoints"):
             if key not in data:
-                raise ValueError(f"hand config {data.get('name')!r}: missing required key {key!r}")
+                raise UserError(f"hand config {data.get('name')!r}: missing required key {key!r}")
         name = str(data["name"])
         fingers_raw = data["fingers"]
         if not isinstance(fingers_raw, dict):
-            raise ValueError(f"hand {name!r}: 'fingers' must map finger name -> list of joints")  # noqa: TRY004
+            raise UserError(f"hand {name!r}: 'fingers' must map finger name -> list of joints")
         fingers = tuple((str(f), tuple(str(j) for j in (joints or ()))) for f, joints in fingers_raw.items())
         frame = data.get("frame", {}) or {}
         extra_frame = sorted(set(frame) - {"distal", "thumb", "wrist_pos"})
         if extra_frame:
-            raise ValueError(f"hand {name!r}: unknown keys in 'frame': {extra_frame}")
+            raise UserError(f"hand {name!r}: unknown keys in 'frame': {extra_frame}")
         keypoints = []
         for item in data["keypoints"] or ():
             if not isinstance(item, dict) or "landmark" not in item:
-                raise ValueError(f"hand {name!r}: every keypoint needs a 'landmark' (got {item!r})")
+                raise UserError(f"hand {name!r}: every keypoint needs a 'landmark' (got {item!r})")
             bad = sorted(set(item) - {"landmark", "site", "body", "pos", "name"})
             if bad:
-                raise ValueError(f"hand {name!r}: unknown keys {bad} in keypoint {item!r}")
+                raise UserError(f"hand {name!r}: unknown keys {bad} in keypoint {item!r}")
             keypoints.append(KeypointConfig(
                 landmark=str(item["landmark"]), site=item.get("site"), body=item.get("body"),
                 pos=_vec3(item.get("pos", (0, 0, 0)), f"keypoint {item!r} pos"), name=item.get("name"),
@@ -250,16 +251,16 @@ class HandConfig:
             try:
                 couplings.append(CouplingConfig(**item))
             except TypeError as exc:
-                raise ValueError(f"hand {name!r}: bad coupling {item!r}: {exc}") from None
+                raise UserError(f"hand {name!r}: bad coupling {item!r}: {exc}") from None
         actuators = data.get("actuators")
         root = data.get("root", {}) or {}
         bad_root = sorted(set(root) - {"kp_linear", "kp_angular"})
         if bad_root:
-            raise ValueError(f"hand {name!r}: unknown keys in 'root': {bad_root}")
+            raise UserError(f"hand {name!r}: unknown keys in 'root': {bad_root}")
         try:
             actuator_config = ActuatorConfig(**actuators) if actuators is not None else None
         except TypeError as exc:
-            raise ValueError(f"hand {name!r}: bad 'actuators' {actuators!r}: {exc}") from None
+            raise UserError(f"hand {name!r}: bad 'actuators' {actuators!r}: {exc}") from None
         return cls(
             name=name,
             model=resolve_model_path(str(data["model"]), source_dir),
@@ -298,12 +299,12 @@ def load_hand_config(yaml_path: str | Path) -> HandConfig:
     """Read and validate a hand YAML (raises ValueError naming the problem)."""
     path = Path(yaml_path)
     if not path.is_file():
-        raise ValueError(f"hand config file {str(path)!r} does not exist")
+        raise UserError(f"hand config file {str(path)!r} does not exist")
     with path.open() as f:
         try:
             data = yaml.safe_load(f)
         except yaml.YAMLError as exc:
-            raise ValueError(f"hand config {str(path)!r} is not valid YAML: {exc}") from None
+            raise UserError(f"hand config {str(path)!r} is not valid YAML: {exc}") from None
     return HandConfig.from_dict(data, source_dir=path.parent)
 
 
@@ -315,7 +316,7 @@ def build_from_config(config: HandConfig, **overrides: Any) -> RobotHand:
     try:
         src = mujoco.MjSpec.from_file(str(config.model))
     except ValueError as exc:  # MuJoCo's own message lacks the file name
-        raise ValueError(f"{where}: could not load {str(config.model)!r}: {exc}") from None
+        raise UserError(f"{where}: could not load {str(config.model)!r}: {exc}") from None
     _check_model(src, config)
 
     for joint in config.remove_joints:
@@ -400,29 +401,29 @@ def _check_model(src: mujoco.MjSpec, config: HandConfig) -> None:
     where = f"hand {config.name!r} ({Path(config.model).name})"
     base = src.body(config.base_body)
     if base is None:
-        raise ValueError(f"{where}: the model has no body named {config.base_body!r} (base_body)")
+        raise UserError(f"{where}: the model has no body named {config.base_body!r} (base_body)")
     inside = {b.name for b in mu.subtree(base)}
     joints_inside = {j.name for b in mu.subtree(base) for j in b.joints}
     sites_inside = {s.name for b in mu.subtree(base) for s in b.sites}
 
     def need_body(name: str, role: str) -> None:
         if src.body(name) is None:
-            raise ValueError(f"{where}: the model has no body named {name!r} ({role})")
+            raise UserError(f"{where}: the model has no body named {name!r} ({role})")
         if name not in inside:
-            raise ValueError(f"{where}: body {name!r} ({role}) is not inside base_body {config.base_body!r}")
+            raise UserError(f"{where}: body {name!r} ({role}) is not inside base_body {config.base_body!r}")
 
     def need_joint(name: str, role: str) -> None:
         if src.joint(name) is None:
-            raise ValueError(f"{where}: the model has no joint named {name!r} ({role})")
+            raise UserError(f"{where}: the model has no joint named {name!r} ({role})")
         if name not in joints_inside:
-            raise ValueError(f"{where}: joint {name!r} ({role}) is not inside base_body {config.base_body!r}")
+            raise UserError(f"{where}: joint {name!r} ({role}) is not inside base_body {config.base_body!r}")
 
     need_body(config.palm_body or config.base_body, "palm_body")
     for finger, joints in config.fingers:
         for j in joints:
             need_joint(j, f"finger {finger}")
             if src.joint(j).type not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
-                raise ValueError(f"{where}: finger joint {j!r} must be a hinge or slide")
+                raise UserError(f"{where}: finger joint {j!r} must be a hinge or slide")
     for j in config.remove_joints:
         need_joint(j, "remove_joints")
     for c in config.couplings:
@@ -431,14 +432,14 @@ def _check_model(src: mujoco.MjSpec, config: HandConfig) -> None:
         if kp.body is not None:
             need_body(kp.body, f"keypoint {kp.landmark}")
             if src.site(kp.site_name) is not None:
-                raise ValueError(f"{where}: the model already has a site named {kp.site_name!r}; give the keypoint a 'name'")
+                raise UserError(f"{where}: the model already has a site named {kp.site_name!r}; give the keypoint a 'name'")
         else:
             if src.site(kp.site) is None:
-                raise ValueError(f"{where}: the model has no site named {kp.site!r} (keypoint {kp.landmark})")
+                raise UserError(f"{where}: the model has no site named {kp.site!r} (keypoint {kp.landmark})")
             if kp.site not in sites_inside:
-                raise ValueError(f"{where}: site {kp.site!r} is not inside base_body {config.base_body!r}")
+                raise UserError(f"{where}: site {kp.site!r} is not inside base_body {config.base_body!r}")
     if src.site("palm") is not None:
-        raise ValueError(f"{where}: the model already has a site named 'palm'")
+        raise UserError(f"{where}: the model already has a site named 'palm'")
 
 
 def _finger_actuators(
@@ -451,7 +452,7 @@ def _finger_actuators(
             by_joint.setdefault(act.target, act)
     missing = [j for joints in finger_joints for j in joints if j not in by_joint and j not in coupled]
     if missing and config.actuators is None:
-        raise ValueError(
+        raise UserError(
             f"hand {config.name!r}: finger joints {missing} have no actuator and are not coupled; "
             "give 'actuators' gains in the YAML"
         )

@@ -23,6 +23,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.geometry import mat_to_quat
 
 GROUP_VISUAL = 2
@@ -93,7 +94,7 @@ def parse_axis(text: str) -> np.ndarray:
     sign = -1.0 if t.startswith("-") else 1.0
     t = t.lstrip("+-")
     if t not in ("x", "y", "z"):
-        raise ValueError(f"axis {text!r}: expected one of +x, -x, +y, -y, +z, -z")
+        raise UserError(f"axis {text!r}: expected one of +x, -x, +y, -y, +z, -z")
     v = np.zeros(3)
     v["xyz".index(t)] = sign
     return v
@@ -112,7 +113,7 @@ def wrist_mount(distal: Sequence[float], thumb: Sequence[float], wrist_pos=(0.0,
     d = d / np.linalg.norm(d)
     t = t - d * np.dot(t, d)  # tolerate a thumb direction that is not exactly orthogonal
     if np.linalg.norm(t) < 1e-9:
-        raise ValueError("the distal and thumb directions must not be parallel")
+        raise UserError("the distal and thumb directions must not be parallel")
     t = t / np.linalg.norm(t)
     n = np.cross(d, t)
     rot = np.stack([d, t, n])  # rows: base-frame vectors of our x, y, z
@@ -361,7 +362,7 @@ def remove_joint(spec: mujoco.MjSpec, name: str) -> None:
     """Delete a joint with the actuators, tendons, sensors and equalities that use it (the link becomes rigid)."""
     joint = spec.joint(name)
     if joint is None:
-        raise ValueError(f"the model has no joint named {name!r}")
+        raise UserError(f"the model has no joint named {name!r}")
     tendons = [t for t in spec.tendons if any(_wrap_target(w) == name for w in t.path)]
     tendon_names = {t.name for t in tendons}
     actuators = [
@@ -404,7 +405,7 @@ def package_path(module: str, relative: str = "") -> Path:
     """Directory of an installed Python package (without importing it), joined with ``relative``."""
     spec = importlib.util.find_spec(module)
     if spec is None or not spec.submodule_search_locations:
-        raise ValueError(f"Python package {module!r} is not installed")
+        raise UserError(f"Python package {module!r} is not installed")
     return Path(next(iter(spec.submodule_search_locations))) / relative
 
 

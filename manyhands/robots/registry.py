@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from manyhands.errors import UnknownNameError, UserError
 from manyhands.robots.base import RobotHand
 
 HandBuilder = Callable[..., RobotHand]
@@ -15,7 +16,7 @@ _BUILTINS_LOADED = False
 def register_hand(name: str, builder: HandBuilder, overwrite: bool = False) -> None:
     """Register ``builder(**kwargs) -> RobotHand`` under ``name``."""
     if name in _BUILDERS and not overwrite:
-        raise ValueError(f"a hand named {name!r} is already registered")
+        raise UserError(f"a hand named {name!r} is already registered")
     _BUILDERS[name] = builder
 
 
@@ -39,5 +40,5 @@ def build_hand(name: str, **kwargs) -> RobotHand:
     """Build a fresh :class:`RobotHand` by name (kwargs go to its builder)."""
     _load_builtins()
     if name not in _BUILDERS:
-        raise KeyError(f"unknown hand {name!r}; registered hands: {', '.join(_BUILDERS)}")
+        raise UnknownNameError(f"unknown hand {name!r}; registered hands: {', '.join(_BUILDERS)}")
     return _BUILDERS[name](**kwargs)

@@ -18,6 +18,8 @@ import math
 import mujoco
 import numpy as np
 
+from manyhands.errors import UserError
+
 
 def dls_solve(jac: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
     """Joint step ``dq = J^T (J J^T + damping^2 I)^-1 err`` (damped least squares)."""
@@ -213,7 +215,7 @@ class ConfidenceWeightedPD:
     def __init__(self, model: mujoco.MjModel, actuator_ids: np.ndarray) -> None:
         ids = np.asarray(actuator_ids, dtype=np.intp)
         if np.any(model.actuator_trntype[ids] != int(mujoco.mjtTrn.mjTRN_JOINT)):
-            raise ValueError("confidence-weighted PD needs joint actuators")
+            raise UserError("confidence-weighted PD needs joint actuators")
         self.actuator_ids = ids
         self.dof_ids = model.jnt_dofadr[model.actuator_trnid[ids, 0]]
         self.gear = model.actuator_gear[ids, 0].copy()

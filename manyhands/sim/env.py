@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from manyhands.errors import UserError
 from manyhands.robots.base import PALM_ANGULAR_SPEED, PALM_LINEAR_SPEED, RobotHand
 from manyhands.robots.registry import build_hand
 from manyhands.sim.controllers import (
@@ -56,10 +57,10 @@ def _check_scale(name: str, value: Scale) -> Scale:
     """Validate a dynamics scale: a positive float or a (low, high) range."""
     if isinstance(value, (tuple, list)):
         if len(value) != 2 or not 0 < value[0] <= value[1]:
-            raise ValueError(f"{name}: a range must be (low, high) with 0 < low <= high, got {value!r}")
+            raise UserError(f"{name}: a range must be (low, high) with 0 < low <= high, got {value!r}")
         return (float(value[0]), float(value[1]))
     if not value > 0:
-        raise ValueError(f"{name}: a scale must be positive, got {value!r}")
+        raise UserError(f"{name}: a scale must be positive, got {value!r}")
     return float(value)
 
 
@@ -194,17 +195,17 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         hand_sensors: bool = False,
     ) -> None:
         if reward_type not in ("dense", "sparse"):
-            raise ValueError(f"reward_type must be 'dense' or 'sparse', got {reward_type!r}")
+            raise UserError(f"reward_type must be 'dense' or 'sparse', got {reward_type!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None")
+            raise UserError(f"render_mode must be one of {self.metadata['render_modes']} or None")
         if object_pos_noise < 0 or object_rot_noise < 0:
-            raise ValueError("observation noise must be >= 0")
+            raise UserError("observation noise must be >= 0")
         self.hand: RobotHand = hand if isinstance(hand, RobotHand) else build_hand(hand, **(hand_kwargs or {}))
         self.reward_type = reward_type
         self.render_mode = render_mode
         self.render_width, self.render_height, self.render_camera = int(render_width), int(render_height), render_camera
         if render_quality not in RENDER_QUALITY:
-            raise ValueError(f"render_quality must be one of {sorted(RENDER_QUALITY)}, got {render_quality!r}")
+            raise UserError(f"render_quality must be one of {sorted(RENDER_QUALITY)}, got {render_quality!r}")
         self.render_quality = render_quality
         self.scales: dict[str, Scale] = {
             "object_friction": _check_scale("object_friction_scale", object_friction_scale),
@@ -305,7 +306,7 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         fjid = [m.joint(n).id for n in hand.all_finger_joints]
         for j in jid + fjid:
             if int(m.jnt_type[j]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
-                raise ValueError(f"hand {hand.name!r}: joint {m.joint(j).name!r} is not a hinge or slide")
+                raise UserError(f"hand {hand.name!r}: joint {m.joint(j).name!r} is not a hinge or slide")
         self._root_qpos_ids = m.jnt_qposadr[jid]
         self._root_dof_ids = m.jnt_dofadr[jid]
         self._robot_qpos_ids = np.r_[self._root_qpos_ids, m.jnt_qposadr[fjid]]
@@ -316,7 +317,7 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._root_act = _as_index(self._root_act_ids)
         self._finger_act = _as_index(self._finger_act_ids)
         if len(self._root_act_ids) != 6:
-            raise ValueError(f"hand {hand.name!r}: expected 6 root actuators, got {len(self._root_act_ids)}")
+            raise UserError(f"hand {hand.name!r}: expected 6 root actuators, got {len(self._root_act_ids)}")
 
         lo = m.actuator_ctrlrange[self._finger_act_ids, 0].copy()
         hi = m.actuator_ctrlrange[self._finger_act_ids, 1].copy()
@@ -325,7 +326,7 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         for k in np.flatnonzero(unlimited):
             a = self._finger_act_ids[k]
             if m.actuator_trntype[a] != int(mujoco.mjtTrn.mjTRN_JOINT) or not m.jnt_limited[m.actuator_trnid[a, 0]]:
-                raise ValueError(f"hand {hand.name!r}: finger actuator {m.actuator(a).name!r} needs a ctrlrange")
+                raise UserError(f"hand {hand.name!r}: finger actuator {m.actuator(a).name!r} needs a ctrlrange")
             lo[k], hi[k] = m.jnt_range[m.actuator_trnid[a, 0]]
         self._finger_mid = 0.5 * (lo + hi)
         self._finger_half = 0.5 * (hi - lo)
@@ -505,7 +506,7 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         state = np.asarray(state, dtype=float)
         size = mujoco.mj_stateSize(self.model, _STATE_SPEC)
         if state.shape != (size,):
-            raise ValueError(f"state must have shape ({size},), got {state.shape}")
+            raise UserError(f"state must have shape ({size},), got {state.shape}")
         mujoco.mj_setState(self.model, self.data, state, _STATE_SPEC)
         mujoco.mj_forward(self.model, self.data)
         self._jac = None
@@ -582,13 +583,13 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         root_target = np.asarray(root_target, dtype=float)
         fingers = np.asarray(finger_targets, dtype=float)
         if fingers.shape != (len(self._finger_act_ids),):
-            raise ValueError(f"finger_targets must have shape ({len(self._finger_act_ids)},), got {fingers.shape}")
+            raise UserError(f"finger_targets must have shape ({len(self._finger_act_ids)},), got {fingers.shape}")
         if root_target.shape == (7,):
             root_q = self._wrist_pose_to_root(root_target[:3], root_target[3:])
         elif root_target.shape == (6,):
             root_q = root_target
         else:
-            raise ValueError(f"root_target must be a pose (7,) or root joint values (6,), got {root_target.shape}")
+            raise UserError(f"root_target must be a pose (7,) or root joint values (6,), got {root_target.shape}")
         d = self.data
         if self._root_filter.value is not None and self.hand.mounting == "flying":
             # Unwrap the Euler angles next to the filter state so the filter never swings a full turn.

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from manyhands.errors import UnknownNameError, UserError
+
 # Contact properties of the feasibility run (DESIGN.md §5).
 OBJECT_FRICTION = (0.8, 0.005, 0.0001)
 OBJECT_CONDIM = 4
@@ -107,7 +109,7 @@ class _Piece:
         if self.type == _GEOM.mjGEOM_CAPSULE:
             r, h = self.size[0], self.size[1]
             return 2.0 * math.pi * r * r * h + 4.0 / 3.0 * math.pi * r**3
-        raise ValueError(f"no volume formula for geom type {self.type}")
+        raise UserError(f"no volume formula for geom type {self.type}")
 
 
 def _rounded_rectangle(hx: float, hy: float, r: float, n_arc: int = 5) -> np.ndarray:
@@ -213,7 +215,7 @@ def add_object_geoms(
     hull meshes are spec assets ``{name}_hull{k}``, shared by every copy.
     """
     if name not in _SHAPES:
-        raise KeyError(f"unknown object {name!r}; known: {', '.join(_SHAPES)}")
+        raise UnknownNameError(f"unknown object {name!r}; known: {', '.join(_SHAPES)}")
     info = OBJECTS[name]
     pieces = _SHAPES[name]()
     total = sum(p.volume() for p in pieces)

@@ -18,6 +18,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from manyhands.errors import UnknownNameError, UserError
 from manyhands.sim.objects import OBJECT_CONDIM, OBJECT_FRICTION, OBJECTS, VISUAL_GROUP
 
 YCB_VARIANTS: tuple[str, ...] = ("google_16k", "tsdf", "poisson")
@@ -45,7 +46,7 @@ def read_obj_vertices(path: str | Path) -> np.ndarray:
             if line.startswith("v "):
                 vertices.append([float(x) for x in line.split()[1:4]])
     if len(vertices) < 4:
-        raise ValueError(f"{path}: a mesh needs at least 4 vertices, found {len(vertices)}")
+        raise UserError(f"{path}: a mesh needs at least 4 vertices, found {len(vertices)}")
     return np.asarray(vertices, dtype=float)
 
 
@@ -71,7 +72,7 @@ def add_ycb_mesh_geoms(
     once per spec and shared by a visual-only marker.
     """
     if name not in OBJECTS:
-        raise KeyError(f"unknown object {name!r}; known: {', '.join(OBJECTS)}")
+        raise UnknownNameError(f"unknown object {name!r}; known: {', '.join(OBJECTS)}")
     info = OBJECTS[name]
     path = find_ycb_mesh(root, info.ycb_id)
     lower, upper = mesh_bounds(path)

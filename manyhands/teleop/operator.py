@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.geometry import quat_to_mat
 from manyhands.hand.kinematics import forward_kinematics
 from manyhands.hand.shape import HandShape
@@ -56,7 +57,7 @@ class ScriptedOperator(LandmarkSource):
     ):
         super().__init__()
         if task not in TASKS:
-            raise ValueError(f"unknown task {task!r}: use one of {', '.join(TASKS)}")
+            raise UserError(f"unknown task {task!r}: use one of {', '.join(TASKS)}")
         if script is None:
             from manyhands.teleop.scripts import make_script
 

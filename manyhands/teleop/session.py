@@ -26,6 +26,7 @@ import numpy as np
 
 from manyhands.data.hdf5 import DEFAULT_CHUNK
 from manyhands.data.recording import EpisodeMetadata, EpisodeWriter, default_state_spec
+from manyhands.errors import UserError
 from manyhands.geometry import quat_to_mat
 from manyhands.perception.calibration import Calibration, CalibrationConfig, Calibrator
 from manyhands.perception.sources.base import SourceDisconnected
@@ -140,7 +141,7 @@ class TeleopSession:
             return None
         if isinstance(frame, CameraFrame):
             if self.detector is None:
-                raise ValueError("a camera source needs a HandDetector")
+                raise UserError("a camera source needs a HandDetector")
             self._last_image = frame.rgb
             start = time.perf_counter()
             landmarks = self.detector.detect(frame)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from manyhands.data.recording import list_episodes, read_episode
+from manyhands.errors import UserError
 
 
 def episode_metrics(path: str | Path) -> dict:
@@ -44,7 +45,7 @@ def summarize(directory: str | Path, overhead_seconds: float = 0.0) -> dict:
     """
     rows = [episode_metrics(p) for p in list_episodes(directory)]
     if not rows:
-        raise ValueError(f"{directory}: no finished episodes (*.h5) to summarize")
+        raise UserError(f"{directory}: no finished episodes (*.h5) to summarize")
 
     def mean_time(key: str) -> float | None:
         times = [r[key] for r in rows if r[key] is not None]

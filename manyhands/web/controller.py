@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.perception.detector import make_detector  # noqa: F401  (the console's detector)
 from manyhands.perception.types import LandmarkFrame
 from manyhands.teleop.tasks import ENV_IDS, RELOCATE_OBJECTS
@@ -44,11 +45,11 @@ class ConsoleConfig:
     def checked(self) -> ConsoleConfig:
         """This config if valid; raises ValueError naming the bad field."""
         if self.task not in ENV_IDS:
-            raise ValueError(f"unknown task {self.task!r}")
+            raise UserError(f"unknown task {self.task!r}")
         if self.task == "relocate" and (self.object or RELOCATE_OBJECTS[0]) not in RELOCATE_OBJECTS:
-            raise ValueError(f"unknown object {self.object!r}")
+            raise UserError(f"unknown object {self.object!r}")
         if self.hand not in HANDS:
-            raise ValueError(f"unknown hand {self.hand!r}")
+            raise UserError(f"unknown hand {self.hand!r}")
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -162,7 +163,7 @@ class ConsoleController:
     def command(self, name: str) -> None:
         """Queue an operator command (start, reset, save, discard, recalibrate)."""
         if name not in COMMANDS:
-            raise ValueError(f"unknown command {name!r}")
+            raise UserError(f"unknown command {name!r}")
         with self._lock:
             self._commands.append(name)
         self.source.wake()

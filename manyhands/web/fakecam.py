@@ -11,6 +11,8 @@ from typing import Self
 
 import numpy as np
 
+from manyhands.errors import UserError
+
 
 def write_y4m(path: str | Path, frames: Iterable[np.ndarray], fps: int = 30) -> Path:
     """Write RGB frames (H, W, 3) uint8, all one even size, as a YUV4MPEG2 4:2:0 clip; returns the path."""
@@ -23,13 +25,13 @@ def write_y4m(path: str | Path, frames: Iterable[np.ndarray], fps: int = 30) -> 
             height, width = rgb.shape[:2]
             if not header_written:
                 if width % 2 or height % 2:
-                    raise ValueError(f"4:2:0 needs an even frame size, got {width}x{height}")
+                    raise UserError(f"4:2:0 needs an even frame size, got {width}x{height}")
                 f.write(f"YUV4MPEG2 W{width} H{height} F{int(fps)}:1 Ip A1:1 C420jpeg\n".encode())
                 header_written = True
             # OpenCV's I420 is the Y plane, then U, then V: exactly a y4m frame's body.
             f.write(b"FRAME\n" + cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2YUV_I420).tobytes())
     if not header_written:
-        raise ValueError("no frames to write")
+        raise UserError("no frames to write")
     return path
 
 

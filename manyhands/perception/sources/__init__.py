@@ -22,6 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from manyhands.errors import UserError
 from manyhands.perception.sources.base import (
     FrameSource,
     LandmarkSource,
@@ -53,9 +54,9 @@ def register_source(prefix: str, factory: SourceFactory, usage: str = "", help: 
                     replace: bool = False) -> None:
     """Make ``PREFIX[:ARG]`` specs build a source with ``factory(ARG)``."""
     if not prefix.isidentifier():
-        raise ValueError(f"source prefix {prefix!r} must be a plain word")
+        raise UserError(f"source prefix {prefix!r} must be a plain word")
     if prefix in _REGISTRY and not replace:
-        raise ValueError(f"source prefix {prefix!r} is already registered")
+        raise UserError(f"source prefix {prefix!r} is already registered")
     _REGISTRY[prefix] = _Entry(factory, usage or prefix, help)
 
 
@@ -75,7 +76,7 @@ def make_source(spec: str | Path) -> Source:
     if path.is_file():  # a bare path: guess from the extension
         return LandmarkStreamSource(path) if path.suffix in (".h5", ".hdf5") else VideoFileSource(path)
     forms = ", ".join(sorted(e.usage for e in _REGISTRY.values()))
-    raise ValueError(f"unknown source {spec!r}: use one of {forms}, or the path of an existing file")
+    raise UserError(f"unknown source {spec!r}: use one of {forms}, or the path of an existing file")
 
 
 def open_source(spec: str | Path) -> Source:
@@ -85,7 +86,7 @@ def open_source(spec: str | Path) -> Source:
 
 def _need(arg: str, form: str) -> str:
     if not arg:
-        raise ValueError(f"source form {form} needs its argument")
+        raise UserError(f"source form {form} needs its argument")
     return arg
 
 
@@ -95,7 +96,7 @@ def _int_arg(arg: str, form: str, default: int = 0) -> int:
     try:
         return int(arg)
     except ValueError as exc:
-        raise ValueError(f"source form {form}: {arg!r} is not an integer") from exc
+        raise UserError(f"source form {form}: {arg!r} is not an integer") from exc
 
 
 register_source("webcam", lambda a: WebcamSource(_int_arg(a, "webcam[:N]")), "webcam[:N]", "OpenCV camera N")

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.perception.sources.base import (
     FrameSource,
     SourceDisconnected,
@@ -43,7 +44,7 @@ def _as_intrinsics(intrinsics: np.ndarray | None) -> np.ndarray | None:
         return None
     k = np.asarray(intrinsics, dtype=float)
     if k.shape != (3, 3):
-        raise ValueError(f"intrinsics must be a (3, 3) matrix, got shape {k.shape}")
+        raise UserError(f"intrinsics must be a (3, 3) matrix, got shape {k.shape}")
     return k
 
 
@@ -142,7 +143,7 @@ class VideoFileSource(FrameSource):
     ) -> None:
         super().__init__()
         if decode_threads is not None and decode_threads < 1:
-            raise ValueError(f"decode_threads must be at least 1, got {decode_threads}")
+            raise UserError(f"decode_threads must be at least 1, got {decode_threads}")
         self.path = Path(path)
         self.decode_threads = decode_threads
         self._fps_override = fps
@@ -170,12 +171,12 @@ class VideoFileSource(FrameSource):
         capture = cv2.VideoCapture(str(self.path), cv2.CAP_ANY, params)
         if not capture.isOpened():
             capture.release()
-            raise ValueError(f"OpenCV cannot decode {self.path} (not a video, or an unsupported codec)")
+            raise UserError(f"OpenCV cannot decode {self.path} (not a video, or an unsupported codec)")
         if self._fps_override is None:
             rate = float(capture.get(cv2.CAP_PROP_FPS) or 0.0)
             if not (math.isfinite(rate) and rate > 0):
                 capture.release()
-                raise ValueError(f"{self.path} reports no frame rate: pass fps= (video:PATH needs a rate)")
+                raise UserError(f"{self.path} reports no frame rate: pass fps= (video:PATH needs a rate)")
             self._fps = rate
         count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
         self.frame_count = count if count > 0 else None

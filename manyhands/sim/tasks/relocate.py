@@ -9,6 +9,7 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.robots.base import RobotHand
 from manyhands.sim.env import ManyHandsEnv
 from manyhands.sim.objects import OBJECTS, RELOCATE_OBJECTS, add_free_object, add_marker
@@ -126,7 +127,7 @@ class RelocateEnv(ManyHandsEnv):
         **kwargs,
     ) -> None:
         if object not in RELOCATE_OBJECTS:
-            raise ValueError(f"object must be one of {', '.join(RELOCATE_OBJECTS)}, got {object!r}")
+            raise UserError(f"object must be one of {', '.join(RELOCATE_OBJECTS)}, got {object!r}")
         self.object_name = object
         self.ycb_root = None if ycb_root is None else Path(ycb_root)
         self.object_yaw_range = float(object_yaw_range)

@@ -8,6 +8,7 @@ hand model's pose). :func:`run_direct` drives an env with a script directly
 
 from __future__ import annotations
 
+from manyhands.errors import UserError
 from manyhands.hand.shape import HandShape
 from manyhands.teleop.scripts.base import HandTarget, TaskScript, run_direct
 
@@ -28,7 +29,7 @@ def make_script(task: str, shape: HandShape, **kwargs) -> TaskScript:
         from manyhands.teleop.scripts.door import DoorScript
 
         return DoorScript(shape, **kwargs)
-    raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
+    raise UserError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
 
 
 __all__ = ["TASKS", "HandTarget", "TaskScript", "make_script", "run_direct"]

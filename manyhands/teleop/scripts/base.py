@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.hand.limits import POSE_LOWER, POSE_UPPER, clip_pose
 from manyhands.hand.skeleton import N_JOINTS
 from manyhands.sim.scene import mat_to_quat, quat_to_mat
@@ -355,7 +356,7 @@ def make_task_env(task: str, shape, object: str | None = None, **kwargs):
     elif task == "door":
         env = gymnasium.make("manyhands/OpenDoor-v0", **hand, **kwargs)
     else:
-        raise ValueError(f"unknown task {task!r}")
+        raise UserError(f"unknown task {task!r}")
     return env.unwrapped
 
 
