@@ -58,9 +58,6 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"manyhands: error: {one_line(exc)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("manyhands: interrupted", file=sys.stderr)
-        return 130
 
 
 def one_line(exc: BaseException, limit: int = 500) -> str:
