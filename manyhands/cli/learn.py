@@ -26,11 +26,18 @@ ABLATION_DEFAULTS: dict[str, tuple[float, ...]] = {
 }
 
 
+# What --resume may change (the rest must match the run's config.json); see manyhands.learn.config.RESUMABLE.
+RESUME_HELP = ("continue the run in --out from its newest good checkpoint. Flags not given are taken from its "
+               "config.json; a given flag that differs from it is refused, except --iterations (a new total, "
+               "to continue longer), --workers, --backend, --address and --checkpoint-every, which do not "
+               "change the numbers computed")
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``train``, ``eval``, ``report`` and ``ablate`` commands."""
     p = subparsers.add_parser("train", help="train a policy (dapg, trpo, npg or bc) on a Gymnasium env")
     _add_train_args(p)
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--resume", action="store_true", help=RESUME_HELP)
     p.set_defaults(func=_train)
 
     p = subparsers.add_parser("eval", help="success rate and return of a trained policy")
@@ -57,72 +64,133 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _add_train_args(p: argparse.ArgumentParser, ablation: bool = False) -> None:
-    """Arguments shared by train and ablate."""
-    p.add_argument("--algo", choices=("dapg", "trpo", "npg", "bc"), default="dapg")
-    p.add_argument("--env", default="manyhands/Relocate-v0", help="any Gymnasium id")
+    """Arguments shared by train and ablate; defaults None (filled from TrainConfig), so that given flags show."""
+    from manyhands.learn.bc import BCArgs
+    from manyhands.learn.config import ALGOS, BACKENDS, DEFAULT_ALGO, DEFAULT_ENV_ID, default
+    from manyhands.learn.dapg import DAPGArgs
+    from manyhands.learn.trpo import TRPOArgs
+
+    p.add_argument("--algo", choices=ALGOS, help=f"(default {DEFAULT_ALGO})")
+    p.add_argument("--env", help=f"a registered Gymnasium id (default {DEFAULT_ENV_ID})")
     p.add_argument("--object", default="tomato_soup_can" if ablation else None,
                    help="object of the task (manyhands Relocate)")
     # The paper's ablations use the Schunk SVH hand.
     p.add_argument("--hand", default="svh" if ablation else None, help="robot hand (manyhands envs)")
-    p.add_argument("--env-kwargs", default="{}", help="more gymnasium.make keyword arguments, as JSON")
+    p.add_argument("--env-kwargs", help="more gymnasium.make keyword arguments, as a JSON object")
     p.add_argument("--max-episode-steps", type=int, help="override the env's horizon")
-    p.add_argument("--no-adroit-reward-fix", action="store_true",
+    p.add_argument("--no-adroit-reward-fix", action="store_true", default=None,
                    help="keep gymnasium-robotics' Adroit v1 reward sign bug (see manyhands.learn.envs)")
     p.add_argument("--demos", help="Minari dataset id, .npz or .h5 of observations/actions")
     p.add_argument("--num-demos", type=int, help="use only the first N demo episodes")
     if not ablation:
-        p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--iterations", type=int, default=None, help="policy updates (default 100)")
-    p.add_argument("--trajectories-per-iter", type=int, default=200)
+        p.add_argument("--seed", type=int, help=f"(default {default('seed')})")
+    p.add_argument("--iterations", type=int,
+                   help=f"policy updates in all (default {default('iterations')}); with --resume a new total")
+    p.add_argument("--trajectories-per-iter", type=int, help=f"(default {default('trajectories_per_iter')})")
     p.add_argument("--workers", type=int, help="rollout processes (default: one per CPU core)")
-    p.add_argument("--backend", choices=("local", "ray"), default="local")
+    p.add_argument("--backend", choices=BACKENDS, help=f"(default {default('backend')})")
     p.add_argument("--address", help="Ray cluster address (ray backend)")
-    p.add_argument("--checkpoint-every", type=int, default=5)
-    p.add_argument("--bc-epochs", type=int, default=5)
-    p.add_argument("--lambda0", type=float, default=0.1)
-    p.add_argument("--lambda1", type=float, default=0.95)
-    p.add_argument("--step-size", type=float, default=0.05, help="NPG normalized step (dapg, npg)")
-    p.add_argument("--max-kl", type=float, default=0.01, help="TRPO trust region")
+    p.add_argument("--checkpoint-every", type=int, help=f"(default {default('checkpoint_every')})")
+    p.add_argument("--bc-epochs", type=int, help=f"(default {BCArgs.epochs})")
+    p.add_argument("--lambda0", type=float, help=f"DAPG demo weight (default {DAPGArgs.lambda0})")
+    p.add_argument("--lambda1", type=float, help=f"DAPG demo weight decay (default {DAPGArgs.lambda1})")
+    p.add_argument("--step-size", type=float, help=f"NPG normalized step (dapg, npg; default {DAPGArgs.step_size})")
+    p.add_argument("--max-kl", type=float, help=f"TRPO trust region (default {TRPOArgs.max_kl})")
     p.add_argument("--out", type=Path, required=True, help="run directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _config_from_args(args: argparse.Namespace, seed: int):
-    """A TrainConfig from the parsed arguments."""
-    from manyhands.learn.bc import BCArgs
-    from manyhands.learn.envs import EnvSpec
-    from manyhands.learn.runner import _ARGS_CLASS, TrainConfig
+_MISSING = object()
+# Flags that set the field of the same name in NPGArgs / TRPOArgs / DAPGArgs (where the algorithm has it).
+_ALGO_FLAGS = ("lambda0", "lambda1", "step_size", "max_kl")
 
-    kwargs = json.loads(args.env_kwargs)
+
+def _env_kwargs(text: str | None) -> dict:
+    """The --env-kwargs JSON object."""
+    from manyhands.errors import UserError
+
+    if text is None:
+        return {}
+    try:
+        kwargs = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise UserError(f"--env-kwargs is not valid JSON ({exc})") from None
+    if not isinstance(kwargs, dict):
+        raise UserError(f"--env-kwargs must be a JSON object, got {text!r}")
+    return kwargs
+
+
+def _config_from_args(args: argparse.Namespace, seed: int | None):
+    """A TrainConfig from the parsed arguments; flags not given take TrainConfig's defaults."""
+    from manyhands.learn.bc import BCArgs
+    from manyhands.learn.config import ARGS_CLASS, DEFAULT_ALGO, DEFAULT_ENV_ID, TrainConfig, default
+    from manyhands.learn.envs import EnvSpec
+
+    kwargs = _env_kwargs(args.env_kwargs)
     if args.object:
         kwargs["object"] = args.object
     if args.hand:
         kwargs["hand"] = args.hand
-    spec = EnvSpec(args.env, kwargs, args.max_episode_steps, not args.no_adroit_reward_fix)
-    args_class = _ARGS_CLASS[args.algo]
-    wanted = {"lambda0": args.lambda0, "lambda1": args.lambda1, "step_size": args.step_size, "max_kl": args.max_kl}
+    spec = EnvSpec(args.env or DEFAULT_ENV_ID, kwargs, args.max_episode_steps, not args.no_adroit_reward_fix)
+    algo = args.algo or DEFAULT_ALGO
+    args_class = ARGS_CLASS[algo]
     names = {f.name for f in fields(args_class)}
-    algo_args = args_class(**{k: v for k, v in wanted.items() if k in names})
+    given = {flag: getattr(args, flag) for flag in _ALGO_FLAGS if getattr(args, flag) is not None}
+    algo_args = args_class(**{k: v for k, v in given.items() if k in names})
+    values = {name: getattr(args, name) for name in ("num_demos", "iterations", "trajectories_per_iter", "workers",
+                                                       "backend", "address", "checkpoint_every")}
+    bc = BCArgs() if args.bc_epochs is None else BCArgs(epochs=args.bc_epochs)
     return TrainConfig(
-        algo=args.algo, env=spec, out=args.out, demos=args.demos, num_demos=args.num_demos, seed=seed,
-        iterations=100 if args.iterations is None else args.iterations,
-        trajectories_per_iter=args.trajectories_per_iter, workers=args.workers, backend=args.backend,
-        address=args.address, checkpoint_every=args.checkpoint_every, bc=BCArgs(epochs=args.bc_epochs),
-        algo_args=algo_args,
+        algo=algo, env=spec, out=args.out, demos=args.demos, seed=default("seed") if seed is None else seed, bc=bc,
+        algo_args=algo_args, **{k: (default(k) if v is None else v) for k, v in values.items()},
     )
+
+
+def _flag_values(config) -> dict:
+    """What each train flag stands for in a TrainConfig (None where the config has no such value)."""
+    env = config.env
+    values = {"algo": config.algo, "env": env.env_id, "object": env.kwargs.get("object"),
+              "hand": env.kwargs.get("hand"), "max_episode_steps": env.max_episode_steps,
+              "no_adroit_reward_fix": not env.fix_adroit_reward, "demos": config.demos,
+              "num_demos": config.num_demos, "seed": config.seed, "iterations": config.iterations,
+              "trajectories_per_iter": config.trajectories_per_iter, "workers": config.workers,
+              "backend": config.backend, "address": config.address, "checkpoint_every": config.checkpoint_every,
+              "bc_epochs": config.bc.epochs}
+    values.update({flag: getattr(config.algo_args, flag, None) for flag in _ALGO_FLAGS})
+    return values
+
+
+def _resume_config(args: argparse.Namespace):
+    """The run's config for ``train --resume``: given flags must agree with it, except the resumable ones."""
+    from manyhands.errors import UserError
+    from manyhands.learn.config import RESUMABLE, load_config
+
+    config = load_config(args.out)
+    saved = _flag_values(config)
+    conflicts = []
+    for flag, value in saved.items():
+        given = getattr(args, flag, None)
+        if given is None or flag in RESUMABLE:
+            continue
+        same = given == value or (flag == "demos" and value is not None
+                                  and Path(given).resolve() == Path(value).resolve())
+        if not same:
+            conflicts.append(f"--{flag.replace('_', '-')} {given} (the run has {value})")
+    for key, value in _env_kwargs(args.env_kwargs).items():
+        if config.env.kwargs.get(key, _MISSING) != value:
+            conflicts.append(f"--env-kwargs {key}={value!r} (the run has {config.env.kwargs.get(key, 'none')!r})")
+    if conflicts:
+        raise UserError(f"{args.out}: --resume refuses flags that differ from its config.json: "
+                        f"{'; '.join(conflicts)}")
+    changes = {f: getattr(args, f) for f in RESUMABLE if getattr(args, f) is not None}
+    return replace(config, **changes)
 
 
 def _train(args: argparse.Namespace) -> int:
     """Run or resume ``manyhands train``."""
-    from manyhands.learn.runner import load_config, train
+    from manyhands.learn.runner import train
 
-    if args.resume:
-        # The run directory's config is the truth; only --iterations may change (to extend a run).
-        config = load_config(args.out)
-        if args.iterations is not None:
-            config = replace(config, iterations=args.iterations)
-    else:
-        config = _config_from_args(args, args.seed)
+    config = _resume_config(args) if args.resume else _config_from_args(args, args.seed)
     state = train(config, resume=args.resume, progress=not args.quiet)
     print(json.dumps({"run": str(args.out), "iterations": state["next_iteration"], "env_steps": state["env_steps"]}))
     return 0
@@ -151,12 +219,30 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ablation_values(factor: str, values: list[float] | None) -> tuple[float, ...]:
+    """The factor's values, checked: scales finite and > 0, demo counts whole numbers >= 1."""
+    import math
+
+    from manyhands.errors import UserError
+
+    values = tuple(values or ABLATION_DEFAULTS[factor])
+    for value in values:
+        if factor == "num_demos":
+            if not (math.isfinite(value) and value >= 1 and value == int(value)):
+                raise UserError(f"--values: num_demos takes whole numbers >= 1, got {value:g}")
+        elif not (math.isfinite(value) and value > 0):
+            raise UserError(f"--values: a {factor} scale must be a finite number > 0, got {value:g}")
+    if len(set(values)) != len(values):
+        raise UserError(f"--values repeats a value: {' '.join(f'{v:g}' for v in values)}")
+    return values
+
+
 def _ablate(args: argparse.Namespace) -> int:
     """``manyhands ablate``: train DAPG under each value of one factor and seed, then report by condition."""
     from manyhands.learn.report import report
     from manyhands.learn.runner import train
 
-    values = args.values or ABLATION_DEFAULTS[args.factor]
+    values = _ablation_values(args.factor, args.values)
     runs = []
     for value in values:
         label = f"{args.factor}={value:g}"

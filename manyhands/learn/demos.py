@@ -17,6 +17,7 @@ match the env's spaces, and actions outside the action space.
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -110,7 +111,11 @@ def _load_minari(dataset_id: str) -> list[tuple[np.ndarray, np.ndarray]]:
     """Episodes of a local Minari dataset (flat Box observations only)."""
     import minari
 
-    dataset = minari.load_dataset(dataset_id, download=False)
+    try:
+        dataset = minari.load_dataset(dataset_id, download=False)
+    except (FileNotFoundError, ValueError) as exc:  # minari's "not found locally" / a malformed id
+        raise UserError(f"--demos {dataset_id}: not a file and no local Minari dataset of that id "
+                        f"({' '.join(str(exc).split())})") from None
     episodes = []
     for ep in dataset.iterate_episodes():
         if isinstance(ep.observations, dict):
@@ -123,10 +128,17 @@ def _load_minari(dataset_id: str) -> list[tuple[np.ndarray, np.ndarray]]:
 def load_demos(source: str | Path, num: int | None = None) -> Demos:
     """Load demonstrations from a file or a local Minari dataset id; the first ``num`` episodes if given."""
     path = Path(source)
-    if path.suffix == ".npz":
-        episodes = _load_npz(path)
-    elif path.suffix in (".h5", ".hdf5"):
-        episodes = _load_hdf5(path)
+    if path.suffix in (".npz", ".h5", ".hdf5"):
+        if not path.is_file():
+            raise UserError(f"--demos {path}: no such file")
+        try:
+            episodes = _load_npz(path) if path.suffix == ".npz" else _load_hdf5(path)
+        except UserError as exc:
+            raise UserError(f"{path}: {exc}") from None
+        # What a text file, a truncated archive or a missing dataset raises: the file is the problem.
+        except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile, EOFError) as exc:
+            kind = "NPZ" if path.suffix == ".npz" else "HDF5"
+            raise UserError(f"{path}: not a readable {kind} file of demos ({' '.join(str(exc).split())})") from None
     elif path.exists():
         raise UserError(f"{path}: demos must be .npz, .h5/.hdf5 or a Minari dataset id")
     else:

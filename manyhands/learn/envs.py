@@ -1,8 +1,12 @@
 """How the learners build environments: a picklable :class:`EnvSpec`, and the Adroit reward fix.
 
-Any Gymnasium id works (``manyhands/Relocate-v0``, ``AdroitHandDoor-v1``,
+Any registered Gymnasium id works (``manyhands/Relocate-v0``, ``AdroitHandDoor-v1``,
 ``Pendulum-v1``...). The spec is plain data so that rollout worker processes (and
 Ray workers on other machines) build their own copy of the env.
+
+Only registered ids are accepted (:func:`check_env_id`): ``gymnasium.make`` reads an
+id of the form ``module:Env`` as "import ``module``", so an id from a run's
+``config.json`` could otherwise run any installed module's code.
 
 ## gymnasium-robotics Adroit reward sign (``AdroitDAPGRewardSign``)
 In gymnasium-robotics <= 1.4.2 the dense rewards of ``AdroitHandDoor-v1``,
@@ -17,6 +21,7 @@ reward, which restores the original reward exactly, and echoes the correction in
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -66,6 +71,25 @@ class AdroitDAPGRewardSign(gymnasium.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+def check_env_id(env_id: object) -> str:
+    """``env_id`` if it is a registered Gymnasium id without ``:``; UserError otherwise."""
+    if not isinstance(env_id, str) or not env_id:
+        raise UserError(f"env id must be a non-empty string, got {env_id!r}")
+    if ":" in env_id:
+        # gymnasium.make("pkg.mod:Env") imports pkg.mod: refused before gymnasium sees it.
+        raise UserError(f"env id {env_id!r} has the module:Env form, which would import the module; "
+                        "only registered Gymnasium ids are accepted")
+    if env_id.startswith("Adroit"):
+        import gymnasium_robotics
+
+        gymnasium.register_envs(gymnasium_robotics)
+    if env_id not in gymnasium.registry:
+        close = difflib.get_close_matches(env_id, list(gymnasium.registry), n=3)
+        hint = f" (did you mean {', '.join(close)}?)" if close else " (`manyhands envs list` shows manyhands' ids)"
+        raise UserError(f"unknown env id {env_id!r}: not a registered Gymnasium id{hint}")
+    return env_id
+
+
 @dataclass
 class EnvSpec:
     """Everything needed to rebuild the training env in any process."""
@@ -79,16 +103,31 @@ class EnvSpec:
     fix_adroit_reward: bool = True
     """wrap the gymnasium-robotics Adroit v1 envs with :class:`AdroitDAPGRewardSign`"""
 
+    def __post_init__(self) -> None:
+        check_env_id(self.env_id)
+        if not isinstance(self.kwargs, dict) or not all(isinstance(k, str) for k in self.kwargs):
+            raise UserError(f"env kwargs must be an object with string keys, got {self.kwargs!r}")
+        if "id" in self.kwargs or "max_episode_steps" in self.kwargs:
+            raise UserError("env kwargs may not hold id or max_episode_steps (give --max-episode-steps)")
+        steps = self.max_episode_steps
+        if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+            raise UserError(f"max_episode_steps must be an integer >= 1 or null, got {steps!r}")
+        if not isinstance(self.fix_adroit_reward, bool):
+            raise UserError(f"fix_adroit_reward must be true or false, got {self.fix_adroit_reward!r}")
+
     def make(self) -> gymnasium.Env:
         """Build the env (with the reward-sign fix where it applies)."""
-        if self.env_id.startswith("Adroit"):
-            import gymnasium_robotics
-
-            gymnasium.register_envs(gymnasium_robotics)
+        check_env_id(self.env_id)  # again: a spec's fields may have been changed since it was built
         kwargs = dict(self.kwargs)
         if self.max_episode_steps is not None:
             kwargs["max_episode_steps"] = self.max_episode_steps
-        env = gymnasium.make(self.env_id, **kwargs)
+        try:
+            env = gymnasium.make(self.env_id, **kwargs)
+        except TypeError as exc:
+            # An unknown keyword is the user's input; any other TypeError is a bug and keeps its traceback.
+            if "unexpected keyword argument" not in str(exc):
+                raise
+            raise UserError(f"{self.env_id}: {' '.join(str(exc).split())}") from None
         task = _ADROIT_SIGN_BUG.get(self.env_id)
         if task is not None and self.fix_adroit_reward:
             env = AdroitDAPGRewardSign(env, task)
@@ -115,7 +154,15 @@ class EnvSpec:
                 "fix_adroit_reward": self.fix_adroit_reward}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> EnvSpec:
-        """Inverse of :meth:`to_dict`."""
-        return cls(data["env_id"], dict(data.get("kwargs") or {}), data.get("max_episode_steps"),
-                   bool(data.get("fix_adroit_reward", True)))
+    def from_dict(cls, data: Any) -> EnvSpec:
+        """Inverse of :meth:`to_dict` (each field checked: UserError naming it)."""
+        if not isinstance(data, dict):
+            raise UserError(f"must be an object with env_id, kwargs, max_episode_steps, got {data!r}")
+        unknown = sorted(set(data) - {"env_id", "kwargs", "max_episode_steps", "fix_adroit_reward"})
+        if unknown:
+            raise UserError(f"unknown field(s) {', '.join(map(repr, unknown))}")
+        if "env_id" not in data:
+            raise UserError("missing field env_id")
+        kwargs = data.get("kwargs")
+        return cls(data["env_id"], {} if kwargs is None else kwargs, data.get("max_episode_steps"),
+                   data.get("fix_adroit_reward", True))

@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from manyhands.errors import UserError
-from manyhands.learn.runner import load_config
+from manyhands.files import atomic_output, removed_if_left_empty
+from manyhands.learn.config import load_config
 
 
 @dataclass
@@ -49,16 +50,25 @@ def load_run(run_dir: Path) -> Run:
     """Config, progress and (if any) evaluation of one run directory."""
     run_dir = Path(run_dir)
     config = load_config(run_dir)
-    with (run_dir / "progress.csv").open() as f:
-        rows = list(csv.DictReader(f))
+    progress = run_dir / "progress.csv"
+    if not progress.is_file():
+        raise UserError(f"{run_dir}: no progress.csv (the run has not finished an iteration)")
+    try:
+        with progress.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        its = np.array([int(r["iteration"]) for r in rows])
+        returns = np.array([float(r["mean_return"]) for r in rows])
+        success = np.array([float(r["success_rate"]) for r in rows])
+    except (KeyError, TypeError, ValueError, csv.Error) as exc:
+        raise UserError(f"{progress}: not a progress log ({exc})") from None
     if not rows:
         raise UserError(f"{run_dir}: progress.csv has no iterations yet")
-    its = np.array([int(r["iteration"]) for r in rows])
-    returns = np.array([float(r["mean_return"]) for r in rows])
-    success = np.array([float(r["success_rate"]) for r in rows])
     final = float(success[-1])
     if (run_dir / "eval.json").exists():
-        final = float(json.loads((run_dir / "eval.json").read_text())["success_rate"])
+        try:
+            final = float(json.loads((run_dir / "eval.json").read_bytes())["success_rate"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise UserError(f"{run_dir / 'eval.json'}: no success_rate ({exc})") from None
     return Run(run_dir, config.task, config.hand, config.algo, config.label, config.seed, its, returns, success, final)
 
 
@@ -119,9 +129,11 @@ def plot_curves(runs: list[Run], path: Path, by: str = "algo", title: str = "") 
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        with atomic_output(path) as tmp:  # the temporary name keeps .png: savefig picks the format by suffix
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -160,13 +172,15 @@ def report(run_dirs: list[Path], out: Path, by: str = "algo", title: str = "") -
     """Write curves.png, table.md and table.json for ``run_dirs`` into ``out``."""
     if not run_dirs:
         raise UserError("no run directories given")
-    runs = [load_run(Path(d)) for d in run_dirs]
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    runs = [load_run(Path(d)) for d in run_dirs]  # every run checked before anything is written
     table = success_table(runs)
-    (out / "table.md").write_text(table_markdown(table))
-    (out / "table.json").write_text(json.dumps(table, indent=1))
-    plot_curves(runs, out / "curves.png", by, title)
+    out = Path(out)
+    with removed_if_left_empty(out):
+        with atomic_output(out / "table.md") as tmp:
+            tmp.write_text(table_markdown(table))
+        with atomic_output(out / "table.json") as tmp:
+            tmp.write_text(json.dumps(table, indent=1))
+        plot_curves(runs, out / "curves.png", by, title)
     return {"curves": out / "curves.png", "table_md": out / "table.md", "table_json": out / "table.json"}
 
 

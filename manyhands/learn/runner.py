@@ -2,30 +2,31 @@
 
 A run directory holds
 
-* ``config.json`` -- the :class:`TrainConfig` (enough to rebuild env, policy and algorithm);
+* ``config.json`` -- the :class:`~manyhands.learn.config.TrainConfig` (enough to
+  rebuild env, policy and algorithm; checked field by field when read);
 * ``progress.csv`` -- one row per iteration (``ROW_KEYS``): return, success rate,
   seconds per phase (sampling, policy update, value fit), env steps per second;
 * ``tb/`` -- the same numbers for TensorBoard (``charts/``, ``losses/``, ``timings/``);
-* ``checkpoint/`` -- ``policy.pt``, ``value.pt``, ``value_optim.pt`` (torch
-  ``state_dict`` files, loaded with ``weights_only=True``) and ``state.json``.
+* ``checkpoint/`` and ``checkpoint.prev/`` -- the newest and the previous good
+  checkpoint (networks, value optimizer, ``state.json``, ``manifest.json``); see
+  :mod:`manyhands.learn.checkpoint` for how they are written and verified.
 
-Checkpoints are written every ``checkpoint_every`` iterations and at the end, by
-writing a new folder and renaming it over the old one, so a killed run always
-finds a complete checkpoint. ``resume=True`` continues after it and drops the CSV
-rows of iterations it will redo: at most ``checkpoint_every`` iterations are lost.
-Since the rollouts of iteration k depend only on (seed, k) and the value fit's
-minibatch order likewise, a resumed run computes the same numbers as one that
-was never interrupted.
+Checkpoints are written every ``checkpoint_every`` iterations and at the end, so a
+killed run always finds a complete one. ``resume=True`` continues after the newest
+that verifies (falling back to the previous one with a warning) and drops the CSV
+rows of iterations it will redo. Since the rollouts of iteration k depend only on
+(seed, k) and the value fit's minibatch order likewise, a resumed run computes the
+same numbers as one that was never interrupted. Resuming with a config whose
+fields outside :data:`~manyhands.learn.config.RESUMABLE` differ from the run's is
+refused.
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import os
-import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -34,17 +35,26 @@ import torch
 from tqdm import tqdm
 
 from manyhands.errors import UserError
-from manyhands.learn.bc import BCArgs, behaviour_clone
-from manyhands.learn.dapg import DAPG, DAPGArgs
+from manyhands.files import atomic_output, output_dir
+from manyhands.learn.bc import behaviour_clone
+from manyhands.learn.checkpoint import (
+    CheckpointError,
+    check_fits,
+    has_checkpoint,
+    load_checkpoint,
+    load_first_good,
+    save_checkpoint,
+)
+from manyhands.learn.config import ALGOS, ARGS_CLASS, RESUMABLE, TrainConfig, load_config
+from manyhands.learn.dapg import DAPG
 from manyhands.learn.demos import Demos, check_spaces, load_demos
-from manyhands.learn.envs import EnvSpec
-from manyhands.learn.npg import NPG, NPGArgs
+from manyhands.learn.npg import NPG
 from manyhands.learn.policies import GaussianMLPPolicy, ValueMLP, policy_arrays
 from manyhands.learn.sampler import Trajectory, make_sampler
-from manyhands.learn.trpo import TRPO, TRPOArgs
+from manyhands.learn.trpo import TRPO
 
-ALGOS = ("dapg", "trpo", "npg", "bc")
-_ARGS_CLASS = {"dapg": DAPGArgs, "trpo": TRPOArgs, "npg": NPGArgs, "bc": NPGArgs}
+__all__ = ["ALGOS", "ARGS_CLASS", "ROW_KEYS", "TrainConfig", "build_networks", "load_config", "load_policy",
+           "path_stats", "save_checkpoint", "train"]
 
 ROW_KEYS = (
     "iteration", "env_steps", "mean_return", "std_return", "min_return", "max_return", "success_rate",
@@ -59,108 +69,6 @@ _TB_GROUP = {"mean_return": "charts", "success_rate": "charts", "std_return": "c
              "line_search_steps": "losses", "accepted": "losses"}
 
 
-@dataclass
-class TrainConfig:
-    """One training run."""
-
-    algo: str
-    """dapg | trpo | npg | bc"""
-    env: EnvSpec
-    """the environment"""
-    out: Path
-    """run directory"""
-    demos: str | None = None
-    """demonstrations (Minari id, .npz or .h5); required by dapg and bc"""
-    num_demos: int | None = None
-    """use only the first N demo episodes (None: all)"""
-    seed: int = 0
-    """seed of the network initialisation, rollouts and value fit"""
-    iterations: int = 100
-    """policy updates"""
-    trajectories_per_iter: int = 200
-    """episodes sampled per update (mjrl: 200)"""
-    workers: int | None = None
-    """rollout workers (None: one per CPU core)"""
-    backend: str = "local"
-    """local (process pool) | ray"""
-    address: str | None = None
-    """Ray cluster address (ray backend only; None starts a local instance)"""
-    checkpoint_every: int = 5
-    """iterations between checkpoints"""
-    bc: BCArgs = field(default_factory=BCArgs)
-    """behaviour-cloning warm start (dapg, bc)"""
-    algo_args: NPGArgs = field(default_factory=NPGArgs)
-    """NPGArgs / TRPOArgs / DAPGArgs of the algorithm"""
-    hidden: tuple[int, ...] = (32, 32)
-    """hidden sizes of the policy and the value MLPs"""
-    label: str = ""
-    """free-form condition name for reports (ablations set it)"""
-
-    def __post_init__(self) -> None:
-        if self.algo not in ALGOS:
-            raise UserError(f"unknown algorithm {self.algo!r}: choose from {', '.join(ALGOS)}")
-        if self.algo in ("dapg", "bc") and not self.demos:
-            raise UserError(f"{self.algo} needs demonstrations (--demos)")
-        if self.iterations < 0 or self.trajectories_per_iter < 1 or self.checkpoint_every < 1:
-            raise UserError("iterations >= 0, trajectories_per_iter >= 1 and checkpoint_every >= 1 are required")
-        if not isinstance(self.algo_args, _ARGS_CLASS[self.algo]):
-            raise UserError(
-                f"{self.algo} takes {_ARGS_CLASS[self.algo].__name__}, got {type(self.algo_args).__name__}")
-        self.out = Path(self.out)
-
-    @property
-    def task(self) -> str:
-        """Task name for reports: the env's name, plus the object when there is one."""
-        name = self.env.env_id.split("/")[-1].rsplit("-v", 1)[0]
-        obj = self.env.kwargs.get("object")
-        return f"{name}-{obj}" if obj else name
-
-    @property
-    def hand(self) -> str:
-        """Hand name for reports (``-`` for envs without one)."""
-        return str(self.env.kwargs.get("hand", "-"))
-
-    @property
-    def run_name(self) -> str:
-        """CleanRL-style run name: env, algorithm, seed."""
-        return f"{self.task}__{self.hand}__{self.algo}__{self.seed}"
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form."""
-        return {
-            "algo": self.algo, "env": self.env.to_dict(), "out": str(self.out), "demos": self.demos,
-            "num_demos": self.num_demos, "seed": self.seed, "iterations": self.iterations,
-            "trajectories_per_iter": self.trajectories_per_iter, "workers": self.workers,
-            "backend": self.backend, "address": self.address, "checkpoint_every": self.checkpoint_every,
-            "bc": asdict(self.bc), "algo_args": asdict(self.algo_args), "hidden": list(self.hidden),
-            "label": self.label, "task": self.task, "hand": self.hand, "run_name": self.run_name,
-        }
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        """Inverse of :meth:`to_dict`."""
-        algo = data["algo"]
-        return cls(
-            algo=algo, env=EnvSpec.from_dict(data["env"]), out=Path(data["out"]), demos=data.get("demos"),
-            num_demos=data.get("num_demos"), seed=int(data["seed"]), iterations=int(data["iterations"]),
-            trajectories_per_iter=int(data["trajectories_per_iter"]), workers=data.get("workers"),
-            backend=data.get("backend", "local"), address=data.get("address"),
-            checkpoint_every=int(data.get("checkpoint_every", 5)), bc=BCArgs(**data.get("bc", {})),
-            algo_args=_ARGS_CLASS[algo](**data.get("algo_args", {})), hidden=tuple(data.get("hidden", (32, 32))),
-            label=data.get("label", ""),
-        )
-
-
-def load_config(run_dir: Path) -> TrainConfig:
-    """The config of a run directory."""
-    path = Path(run_dir) / "config.json"
-    if not path.exists():
-        raise FileNotFoundError(f"{run_dir}: no config.json (not a training run directory)")
-    config = TrainConfig.from_dict(json.loads(path.read_text()))
-    config.out = Path(run_dir)
-    return config
-
-
 def build_networks(config: TrainConfig, obs_dim: int, act_dim: int) -> tuple[GaussianMLPPolicy, ValueMLP]:
     """Fresh policy and value networks, initialised from the run's seed."""
     torch.manual_seed(config.seed)
@@ -168,52 +76,23 @@ def build_networks(config: TrainConfig, obs_dim: int, act_dim: int) -> tuple[Gau
 
 
 def load_policy(run_dir: Path) -> tuple[TrainConfig, GaussianMLPPolicy]:
-    """The policy of a run's last checkpoint."""
+    """The policy of a run's newest good checkpoint (the previous one, with a warning, if that is damaged)."""
     config = load_config(run_dir)
-    ckpt = _checkpoint_dir(Path(run_dir))
-    if ckpt is None:
-        raise FileNotFoundError(f"{run_dir}: no checkpoint")
-    state = torch.load(ckpt / "policy.pt", weights_only=True)
-    obs_dim, act_dim = state["normalizer.mean"].shape[0], state["log_std"].shape[0]
-    policy, _ = build_networks(config, obs_dim, act_dim)
-    policy.load_state_dict(state)
-    return config, policy
+    loaded: list[GaussianMLPPolicy] = []
 
+    def use(contents: dict[str, Any]) -> None:
+        state = contents["policy.pt"]
+        try:
+            obs_dim, act_dim = int(state["normalizer.mean"].shape[0]), int(state["log_std"].shape[0])
+        except (KeyError, AttributeError, IndexError, TypeError):
+            raise CheckpointError("policy.pt is not a policy's state dict") from None
+        policy, _ = build_networks(config, obs_dim, act_dim)
+        check_fits(policy, state, "policy.pt")
+        policy.load_state_dict(state)
+        loaded.append(policy)
 
-# ---- checkpoints ------------------------------------------------------------
-def _checkpoint_dir(run_dir: Path) -> Path | None:
-    """The complete checkpoint of a run (the previous one if a swap was interrupted)."""
-    for name in ("checkpoint", "checkpoint.old"):
-        if (run_dir / name / "state.json").exists():
-            return run_dir / name
-    return None
-
-
-def save_checkpoint(run_dir: Path, algo: NPG, state: dict[str, Any]) -> None:
-    """Write a checkpoint atomically: new folder, then swap (the old one survives a crash mid-write)."""
-    tmp, final, old = run_dir / "checkpoint.tmp", run_dir / "checkpoint", run_dir / "checkpoint.old"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    torch.save(algo.policy.state_dict(), tmp / "policy.pt")
-    torch.save(algo.value.state_dict(), tmp / "value.pt")
-    torch.save(algo.value_optimizer.state_dict(), tmp / "value_optim.pt")
-    (tmp / "state.json").write_text(json.dumps(state, indent=1))
-    if final.exists():
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(final, old)
-    os.replace(tmp, final)
-    shutil.rmtree(old, ignore_errors=True)
-
-
-def load_checkpoint(run_dir: Path, algo: NPG) -> dict[str, Any]:
-    """Restore networks and optimizer from the run's checkpoint; returns its state.json."""
-    ckpt = _checkpoint_dir(run_dir)
-    if ckpt is None:
-        raise FileNotFoundError(f"{run_dir}: nothing to resume (no checkpoint)")
-    algo.policy.load_state_dict(torch.load(ckpt / "policy.pt", weights_only=True))
-    algo.value.load_state_dict(torch.load(ckpt / "value.pt", weights_only=True))
-    algo.value_optimizer.load_state_dict(torch.load(ckpt / "value_optim.pt", weights_only=True))
-    return json.loads((ckpt / "state.json").read_text())
+    load_first_good(Path(run_dir), ("policy.pt", "state.json"), use, "its policy after {iteration} iterations")
+    return config, loaded[0]
 
 
 # ---- logging ----------------------------------------------------------------
@@ -225,10 +104,12 @@ class _Logger:
         kept: list[dict[str, str]] = []
         if self.path.exists():
             # Drop rows of iterations that will be redone (logged after the checkpoint we resume from).
-            with self.path.open() as f:
-                kept = [row for row in csv.DictReader(f) if int(row["iteration"]) < first_iteration]
-        with self.path.open("w", newline="") as f:
-            writer = csv.DictWriter(f, ROW_KEYS)
+            with self.path.open(newline="") as f:
+                kept = [row for row in csv.DictReader(f)
+                        if (row.get("iteration") or "").isdigit() and int(row["iteration"]) < first_iteration]
+        # Rewritten under a temporary name: a kill now must not lose the rows kept.
+        with atomic_output(self.path) as tmp, tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, ROW_KEYS, extrasaction="ignore")
             writer.writeheader()
             writer.writerows(kept)
         try:
@@ -279,23 +160,28 @@ def _make_algo(config: TrainConfig, policy: GaussianMLPPolicy, value: ValueMLP, 
     return NPG(policy, value, config.algo_args, horizon, config.seed)  # npg; bc only uses its value fit
 
 
+def _resumed_config(config: TrainConfig) -> TrainConfig:
+    """The run's saved config, with the fields a resume may change taken from ``config``."""
+    saved = load_config(config.out)
+    differ = [f for f in ("algo", "env", "demos", "num_demos", "seed", "trajectories_per_iter", "bc", "algo_args",
+                          "hidden", "label") if getattr(saved, f) != getattr(config, f)]
+    if differ:
+        raise UserError(f"{config.out}: resuming with another {', '.join(differ)} than its config.json")
+    return replace(saved, **{f: getattr(config, f) for f in RESUMABLE})
+
+
 def train(config: TrainConfig, resume: bool = False, progress: bool = True, torch_threads: int = 1) -> dict[str, Any]:
     """Run (or resume) training; returns the final state.json contents."""
     # One thread: 32x32 networks gain nothing from more, and on a busy machine torch's
     # spinning worker threads made an update 4-8x slower (measured on 2 shared cores).
     torch.set_num_threads(torch_threads)
-    run_dir = config.out
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = Path(config.out)
     if resume:
-        saved = load_config(run_dir)
-        if saved.algo != config.algo or saved.env != config.env or saved.seed != config.seed:
-            raise UserError(f"{run_dir}: --resume with a different algorithm, env or seed than the run's")
-        saved.iterations = config.iterations  # resuming may extend a run
-        config = saved
-    elif _checkpoint_dir(run_dir) is not None:
+        config = _resumed_config(config)
+    elif has_checkpoint(run_dir):
         raise UserError(f"{run_dir} already holds a run: pass --resume or choose another --out")
-    (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=1))
 
+    # Env and demos first: bad input is refused before anything is written.
     env = config.env.make()
     obs_dim = int(np.prod(env.observation_space.shape))
     act_dim = int(np.prod(env.action_space.shape))
@@ -309,15 +195,21 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, torc
     policy, value = build_networks(config, obs_dim, act_dim)
     algo = _make_algo(config, policy, value, horizon, demos)
     state: dict[str, Any] = {"next_iteration": 0, "env_steps": 0, "wall_time": 0.0, "bc_losses": []}
-    if resume and _checkpoint_dir(run_dir) is not None:
+    iterations = 1 if config.algo == "bc" else config.iterations
+    if resume and has_checkpoint(run_dir):
         state = load_checkpoint(run_dir, algo)
+        if state["next_iteration"] > iterations:
+            raise UserError(f"{run_dir}: --iterations {iterations} is fewer than the {state['next_iteration']} "
+                            "the run has done")
     elif demos is not None:
         # Normalize with the demos' statistics, then warm-start the mean by behaviour cloning.
         policy.normalizer.fit(demos.obs)
         value.normalizer.fit(demos.obs)
         state["bc_losses"] = behaviour_clone(policy, demos.obs, demos.actions, config.bc, config.seed)
+    output_dir(run_dir)
+    with atomic_output(run_dir / "config.json") as tmp:
+        tmp.write_text(json.dumps(config.to_dict(), indent=1))
 
-    iterations = 1 if config.algo == "bc" else config.iterations
     logger = _Logger(run_dir, state["next_iteration"])
     sampler = make_sampler(config.env, config.backend, config.workers, config.address)
     start_wall = time.perf_counter() - state["wall_time"]
@@ -353,7 +245,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, torc
             state["next_iteration"], state["wall_time"] = it + 1, t3 - start_wall
             if (it + 1) % config.checkpoint_every == 0 or it + 1 == iterations:
                 save_checkpoint(run_dir, algo, state)
-        if _checkpoint_dir(run_dir) is None:  # zero iterations (e.g. BC warm start only)
+        if not has_checkpoint(run_dir):  # zero iterations (e.g. BC warm start only)
             save_checkpoint(run_dir, algo, state)
     finally:
         sampler.close()
