@@ -7,6 +7,13 @@ calibrated), the detector, and the episode files. It is the same loop as
 (:class:`~manyhands.web.source.BrowserCameraSource`), where the view goes
 (:class:`BrowserSink`, which sends body poses and the status instead of an
 image) and where commands come from (the operator page).
+
+A stage that fails (an exception from detection, fitting or the simulation) does
+not end the run: the loop starts over with a fresh detector and a fresh scene
+(the operator's calibration is kept), after a short wait that grows with each
+failure, and says so on the operator page (a ``warning``) and in ``/api/stats``.
+Only after :data:`RESTART_LIMIT` failures within :data:`RESTART_WINDOW_S` does
+it stop and report an ``error``; a command from the operator page then tries again.
 """
 
 from __future__ import annotations
@@ -32,6 +39,37 @@ from manyhands.web.source import BrowserCameraSource
 
 log = logging.getLogger(__name__)
 HANDS = ("any", "Right", "Left")  # which of the operator's hands the detector follows
+RESTART_LIMIT = 5  # failures within the window after which the pipeline stops restarting itself
+RESTART_WINDOW_S = 60.0
+RESTART_BACKOFF_S = (0.25, 4.0)  # the wait before the first restart, and the longest wait
+WARNING_SHOWN_S = 30.0  # how long the page keeps showing that a stage was restarted
+
+
+class StageFailure(Exception):
+    """A pipeline stage raised; carries which stage, so the page can say what was restarted."""
+
+    def __init__(self, stage: str, cause: BaseException):
+        super().__init__(f"{stage} failed ({type(cause).__name__}: {cause})")
+        self.stage, self.cause = stage, cause
+
+
+class GuardedDetector:
+    """Wraps a detector so its failures surface as :class:`StageFailure`, not as an end of calibration."""
+
+    def __init__(self, detector: Any):
+        self.detector = detector
+
+    def detect(self, frame):
+        """The wrapped detector's result; any exception from it becomes a StageFailure("detection")."""
+        try:
+            return self.detector.detect(frame)
+        except Exception as exc:
+            raise StageFailure("detection", exc) from exc
+
+    def close(self) -> None:
+        """Close the wrapped detector (if it can be closed)."""
+        if hasattr(self.detector, "close"):
+            self.detector.close()
 
 
 @dataclass
@@ -151,7 +189,13 @@ class ConsoleController:
         self._pending_config: ConsoleConfig | None = None
         self._recalibrate = False
         self._stopping = False
+        self._stopped = threading.Event()  # wakes a restart's back-off wait at shutdown
         self._thread: threading.Thread | None = None
+        self._failures: deque[float] = deque()  # when stages failed, within the restart window
+        self.restarts = 0
+        self.failures: deque[str] = deque(maxlen=10)  # the latest failure messages, for /api/stats
+        self.warning: str | None = None
+        self._warning_at = 0.0
         self.session = None
         self.calibration = None
         self.results: list[dict[str, Any]] = []
@@ -166,6 +210,13 @@ class ConsoleController:
             raise UserError(f"unknown command {name!r}")
         with self._lock:
             self._commands.append(name)
+            retry = self.error is not None and not self.alive and not self._stopping
+            if retry:  # the pipeline gave up; the operator asks again
+                log.warning("restarting the pipeline on the operator's %r", name)
+                self.error = None
+                self._failures.clear()
+                self._commands.clear()
+                self.start()
         self.source.wake()
 
     def configure(self, config: ConsoleConfig) -> None:
@@ -204,6 +255,7 @@ class ConsoleController:
     def stop(self, timeout: float = 30.0) -> None:
         """End the stream (an episode in progress is saved) and wait for the thread."""
         self._stopping = True
+        self._stopped.set()
         self.source.finish()
         if self._thread is not None:
             self._thread.join(timeout)
@@ -222,15 +274,65 @@ class ConsoleController:
             "last_episode": self.results[-1] if self.results else None,
             "horizon_s": self._horizon_s,
             "calibrated": self.calibration is not None,
+            "warning": self.current_warning(),
         }
 
+    def current_warning(self) -> str | None:
+        """The latest restart's message while it is recent (the page shows it), else None."""
+        if self.warning is not None and time.monotonic() - self._warning_at < WARNING_SHOWN_S:
+            return self.warning
+        return None
+
+    def health(self) -> dict[str, Any]:
+        """Restarts so far, the latest failures and the current warning (for /api/stats)."""
+        return {"restarts": self.restarts, "failures": list(self.failures), "warning": self.current_warning(),
+                "error": self.error, "alive": self.alive}
+
     def _run_guarded(self) -> None:
-        try:
-            self._run()
-        except Exception as exc:  # the page must hear why the pipeline stopped; the server stays up
-            log.exception("the pipeline stopped")
-            self.error = f"{type(exc).__name__}: {exc}"
+        while not self._stopping:
+            try:
+                self._run()
+                return
+            except Exception as exc:  # a stage failed: restart it, and tell the page; the server stays up
+                if self._stopping:
+                    log.exception("the pipeline failed while stopping")
+                    return
+                if not self._restart_after(exc):
+                    return
+
+    def _restart_after(self, exc: Exception) -> bool:
+        """Record a stage failure; wait and return True to restart, or report the end and return False."""
+        if isinstance(exc, StageFailure):
+            message = str(exc)
+        else:
+            mode = self.session._status.mode if self.session is not None else "starting"
+            stage = {"recording": "the episode (fitting or simulation)", "calibrating": "calibration"}.get(
+                mode, "the scene")
+            message = f"{stage} failed ({type(exc).__name__}: {exc})"
+        now = time.monotonic()
+        self._failures.append(now)
+        while self._failures and now - self._failures[0] > RESTART_WINDOW_S:
+            self._failures.popleft()
+        self.failures.append(message)
+        if len(self._failures) > RESTART_LIMIT:
+            log.error("the pipeline stopped: %s", message, exc_info=exc)
+            self.error = (f"{message}; gave up after {RESTART_LIMIT} restarts in {RESTART_WINDOW_S:.0f} s "
+                          "(a command from this page tries again)")
             self._post("error", {"type": "error", "message": self.error}, None)
+            return False
+        self.restarts += 1
+        self.warning, self._warning_at = f"{message}; restarted it (restart {self.restarts})", now
+        log.error("%s", self.warning, exc_info=exc)
+        self._post("warning", {"type": "warning", "message": self.warning}, None)
+        first, longest = RESTART_BACKOFF_S
+        self._stopped.wait(min(first * 2 ** (len(self._failures) - 1), longest))
+        return True
+
+    def _new_detector(self, hand: str) -> GuardedDetector:
+        try:
+            return GuardedDetector(self.detector_factory(hand))
+        except Exception as exc:  # a missing or broken model file, say: the page hears which stage
+            raise StageFailure("starting the detector", exc) from exc
 
     def _make_env(self, shape):
         import gymnasium as gym
@@ -244,19 +346,19 @@ class ConsoleController:
         return env, env_id, kwargs
 
     def _run(self) -> None:
+        from manyhands.data.runs import write_new
         from manyhands.hand.shape import HandShape
         from manyhands.teleop.session import TeleopSession
 
-        detector = self.detector_factory(self.config.hand)
+        detector = self._new_detector(self.config.hand)
         try:
             while not self._stopping:
                 with self._lock:
                     if self._pending_config is not None:
                         if self._pending_config.hand != self.config.hand:
                             self.calibration = None  # a calibration is of one hand
-                            if hasattr(detector, "close"):
-                                detector.close()
-                            detector = self.detector_factory(self._pending_config.hand)
+                            detector.close()
+                            detector = self._new_detector(self._pending_config.hand)
                         self.config, self._pending_config = self._pending_config, None
                     if self._recalibrate:
                         self.calibration, self._recalibrate = None, False
@@ -282,7 +384,8 @@ class ConsoleController:
                                 log.warning("calibration did not finish: %s", exc)
                             continue
                         self.out_dir.mkdir(parents=True, exist_ok=True)
-                        self.calibration.save(self.out_dir / "calibration.json")
+                        # calibration.json, or calibration_<id>.json if an earlier run's is there: never replaced
+                        write_new(self.out_dir / "calibration.json", self.calibration.save)
                         continue
                     self._run_index += 1
                     while not self._stopping:
@@ -299,5 +402,4 @@ class ConsoleController:
                 finally:
                     env.close()
         finally:
-            if hasattr(detector, "close"):
-                detector.close()
+            detector.close()

@@ -22,8 +22,13 @@ Operator page <-> server, text (JSON): ``scene`` once per scene (the geoms, from
 as a binary message; the page sends ``command``, ``configure`` and ``stats``.
 
 Everything that arrives is checked here before it is used: a message that is too
-big, too small, of the wrong magic or size, or not JSON raises :class:`BadMessage`,
-which the server logs and drops.
+big, too small, of the wrong magic or size, not JSON, nested too deep or
+carrying NaN / Infinity raises :class:`BadMessage`, which the server logs and
+drops. Numbers a page reports go through :func:`bounded` (finite and in a sane
+range, or dropped). A frame's capture time is the page's estimate of the
+server's clock: it is used for the latency figure only, and a frame whose
+capture time is outside :func:`capture_time_ok`'s window is dropped; the
+detector's timestamps come from the server's own monotonic clock.
 """
 
 from __future__ import annotations
@@ -39,6 +44,9 @@ FRAME_MAGIC = b"MHF1"
 FRAME_HEADER = struct.Struct("<4sIdHH")
 MAX_FRAME_BYTES = 2_000_000  # a 1920x1080 JPEG at high quality is well under this
 MAX_TEXT_BYTES = 4_096
+MAX_JSON_DEPTH = 8  # the deepest message the pages send is 1 level; json.loads recurses once per level
+CAPTURE_AHEAD_MS = 10_000.0  # a capture time this far past the server's now is not a clock estimate
+CAPTURE_BEHIND_MS = 60_000.0  # nor one this far before it (no frame waits a minute and still matters)
 MIN_SIDE, MAX_WIDTH, MAX_HEIGHT = 64, 1920, 1920
 COMMANDS = ("start", "reset", "save", "discard", "recalibrate")
 
@@ -87,6 +95,12 @@ def decode_jpeg(message: FrameMessage) -> np.ndarray:
     """The frame's RGB image (H, W, 3) uint8; raises BadMessage if it does not decode to the stated size."""
     import cv2
 
+    # The JPEG's own size is read before decoding: a small file may declare a huge image (a decode bomb).
+    declared = jpeg_size(message.jpeg)
+    if declared is None:
+        raise BadMessage("frame payload does not decode as a JPEG (no frame header)")
+    if declared != (message.width, message.height):
+        raise BadMessage(f"JPEG is {declared[0]}x{declared[1]}, header says {message.width}x{message.height}")
     bgr = cv2.imdecode(np.frombuffer(message.jpeg, np.uint8), cv2.IMREAD_COLOR)
     if bgr is None:
         raise BadMessage("frame payload does not decode as a JPEG")
@@ -95,13 +109,89 @@ def decode_jpeg(message: FrameMessage) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)  # six times faster than a reversed-axis copy
 
 
+def capture_time_ok(capture_ms: float, now_ms: float) -> bool:
+    """Whether a frame's capture time (ms, server clock) is within the window around the server's ``now_ms``."""
+    return now_ms - CAPTURE_BEHIND_MS <= capture_ms <= now_ms + CAPTURE_AHEAD_MS
+
+
+def bounded(value: Any, low: float, high: float) -> float | None:
+    """``value`` as a float if it is a finite number (not a bool) within ``low..high``, else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:  # an int too big for a float
+        return None
+    return number if np.isfinite(number) and low <= number <= high else None
+
+
+def nests_deeper(text: str, limit: int) -> bool:
+    """Whether brackets outside strings in ``text`` nest deeper than ``limit`` (a scan, no parsing)."""
+    if text.count("[") + text.count("{") <= limit:  # the common case: too few brackets to nest too deep
+        return False
+    depth = 0
+    in_string = escaped = False
+    for ch in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            if depth > limit:
+                return True
+        elif ch in "]}":
+            depth -= 1
+    return False
+
+
+def _no_constant(name: str) -> Any:
+    raise BadMessage(f"text message carries {name}, which is not a JSON number")
+
+
+_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # start-of-frame kinds (not DHT, JPG, DAC)
+
+
+def jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's start-of-frame segment, read without decoding; None if there is none."""
+    i, n = 2, len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
+            i += 2
+            continue
+        if marker in (0xD9, 0xDA):  # end of image, start of scan: no frame header before them
+            return None
+        length = int.from_bytes(data[i + 2:i + 4], "big")
+        if marker in _SOF_MARKERS:
+            if i + 9 > n or length < 7:
+                return None
+            return int.from_bytes(data[i + 7:i + 9], "big"), int.from_bytes(data[i + 5:i + 7], "big")
+        i += 2 + length
+    return None
+
+
 def parse_text(data: str) -> dict[str, Any]:
     """Check one JSON text message (a dict with a string ``type``); raises BadMessage."""
     if len(data) > MAX_TEXT_BYTES:
         raise BadMessage(f"text message of {len(data)} characters is over the limit")
+    # json.loads recurses once per level: a deep message would raise RecursionError, so the depth is
+    # checked first, on the text.
+    if nests_deeper(data, MAX_JSON_DEPTH):
+        raise BadMessage(f"text message nests deeper than {MAX_JSON_DEPTH} levels")
     try:
-        message = json.loads(data)
-    except ValueError as exc:
+        message = json.loads(data, parse_constant=_no_constant)
+    except (ValueError, RecursionError) as exc:  # RecursionError: a backstop, the depth check comes first
         raise BadMessage(f"text message is not JSON: {exc}") from exc
     if not isinstance(message, dict) or not isinstance(message.get("type"), str):
         raise BadMessage("text message is not an object with a 'type'")

@@ -13,11 +13,20 @@ The event loop never does pipeline work: a frame is checked and handed to the
 pipeline's thread), and the pipeline posts its state back with
 ``call_soon_threadsafe``. Each page gets only the newest state, so a slow page
 skips states instead of queueing them.
+
+What a client sends is bounded: static paths are looked up in a table of the
+static folder's own files (:mod:`manyhands.web.static_files`), never joined onto
+a filesystem path; text messages are bounded in size and depth before they are
+parsed; a frame whose capture time is far from the server's clock is dropped
+(``clock_dropped``); the numbers a page reports are finite and in range, or
+dropped (``bad_messages``).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import errno
 import hmac
 import json
 import logging
@@ -27,6 +36,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -34,14 +44,27 @@ from typing import Any
 
 from aiohttp import WSMsgType, web
 
+from manyhands.errors import UserError
 from manyhands.web.controller import ConsoleConfig, ConsoleController
-from manyhands.web.protocol import MAX_FRAME_BYTES, BadMessage, parse_frame, parse_text
+from manyhands.web.protocol import (
+    MAX_FRAME_BYTES,
+    BadMessage,
+    bounded,
+    capture_time_ok,
+    parse_frame,
+    parse_text,
+)
 from manyhands.web.source import BrowserCameraSource
+from manyhands.web.static_files import StaticFiles
 
 log = logging.getLogger(__name__)
 COOKIE = "manyhands_token"
 SWITCH_INTERVAL_S = 0.001
 STATIC = resources.files("manyhands.web") / "static"
+OPERATOR_MAX_MSG = 1024 * 1024  # aiohttp closes a socket over this; our own 4 KiB check drops smaller ones
+# The ranges a page's own figures must be in (else the message is dropped): ms, per second, counters.
+MAX_RTT_MS, MAX_PAGE_FPS, MAX_COUNT = 60_000.0, 1_000.0, 1e12
+MAX_LOGGED_PATH = 120  # characters of a refused path that go into the log line
 
 
 @dataclass
@@ -54,6 +77,7 @@ class ServerOptions:
     ssl_context: ssl.SSLContext | None = None
     max_fps: float = 60.0  # frames arriving faster than this are dropped
     camera_fps: float = 30.0  # the rate the pipeline assumes
+    static_dir: Path | None = None  # where the pages and scripts are (default: the package's static folder)
 
 
 class Hub:
@@ -66,8 +90,9 @@ class Hub:
         self.state: tuple[dict, bytes | None] | None = None
         self.state_event = asyncio.Event()
         self.arrivals: deque[float] = deque(maxlen=120)
-        self.counts = {"frames": 0, "bad_messages": 0, "rate_dropped": 0, "busy_refused": 0, "token_refused": 0,
-                       "camera_connects": 0}
+        self.counts = {"frames": 0, "bad_messages": 0, "rate_dropped": 0, "clock_dropped": 0, "busy_refused": 0,
+                       "token_refused": 0, "static_refused": 0, "camera_connects": 0}
+        self.notices: deque[dict] = deque(maxlen=8)  # warnings for the operator page, sent before the next state
         self.operator_fps = 0.0  # states the operator page received per second (it reports it)
         self.operator_paint_fps = 0.0  # and how often it drew them
         self.camera_rtt_ms: float | None = None
@@ -91,6 +116,8 @@ class Hub:
         elif kind == "error":
             self.error = payload.get("message")
             self.state = ({"type": "error", "message": self.error}, None)
+        elif kind == "warning":  # queued, not the newest-only state: the next state must not hide it
+            self.notices.append({"type": "warning", "message": payload.get("message")})
         else:
             self.state = (payload, jpeg)
             camera, seq = self.camera, payload.get("seq")
@@ -118,6 +145,9 @@ class WebConsole:
                  detector_factory=None, seed: int = 0, session_config=None):
         self.options = options or ServerOptions()
         self.out_dir = Path(out_dir)
+        self._resources = contextlib.ExitStack()  # holds the static folder where the package is not on disk
+        static_dir = self.options.static_dir or self._resources.enter_context(resources.as_file(STATIC))
+        self.static = StaticFiles(static_dir)  # resolved and listed once, here
         self.source = BrowserCameraSource(fps=self.options.camera_fps)
         self.hub: Hub | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
@@ -137,6 +167,8 @@ class WebConsole:
     def url(self, page: str, host: str | None = None, token: bool = True) -> str:
         """The address of a page (with the token)."""
         host = host or ("127.0.0.1" if self.options.host in ("0.0.0.0", "::") else self.options.host)
+        if ":" in host and not host.startswith("["):  # an IPv6 address goes in brackets in a URL
+            host = f"[{host}]"
         query = f"?token={self.options.token}" if token else ""
         return f"{self.scheme}://{host}:{self.port}/{page}{query}"
 
@@ -163,21 +195,30 @@ class WebConsole:
         app.router.add_get("/api/stats", self._stats)
         return app
 
-    async def serve(self, ready: threading.Event | None = None) -> None:
-        """Listen until :meth:`request_stop` (or cancellation), then shut the pipeline down cleanly."""
+    async def serve(self, ready: threading.Event | None = None, on_listening: Callable[[], None] | None = None) -> None:
+        """Listen until :meth:`request_stop` (or cancellation), then shut the pipeline down cleanly.
+
+        Raises UserError (one line) if the address cannot be listened on: the port in use, no such address.
+        """
         self.loop = asyncio.get_running_loop()
         self.hub = Hub()
         self._stop = asyncio.Event()
         self._runner = web.AppRunner(self.make_app(), handle_signals=False, access_log=None)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.options.host, self.options.port, ssl_context=self.options.ssl_context)
-        await site.start()
+        try:
+            await site.start()
+        except OSError as exc:
+            await self._runner.cleanup()
+            raise _listen_error(exc, self.options.host, self.options.port) from exc
         if self.options.port == 0:  # an ephemeral port (tests): read back which one
             self.port = site._server.sockets[0].getsockname()[1]  # type: ignore[union-attr]
         # The event loop (receiving frames) and the pipeline thread share the GIL: with Python's
         # default 5 ms switch interval a frame can wait that long for the other thread.
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         self.controller.start()
+        if on_listening is not None:
+            on_listening()
         if ready is not None:
             ready.set()
         try:
@@ -192,6 +233,7 @@ class WebConsole:
             if ws is not None and not ws.closed:
                 await ws.close(code=1001, message=b"server stopped")
         await self._runner.cleanup()
+        self._resources.close()
 
     def request_stop(self) -> None:
         """Ask :meth:`serve` to stop (thread-safe)."""
@@ -201,11 +243,23 @@ class WebConsole:
     def start_in_thread(self, timeout: float = 30.0) -> WebConsole:
         """Serve from a background thread (tests, the benchmark); returns once listening."""
         ready = threading.Event()
-        self._thread = threading.Thread(target=lambda: asyncio.run(self.serve(ready)), name="manyhands-web",
-                                        daemon=True)
+        failed: list[BaseException] = []
+
+        def run() -> None:
+            try:
+                asyncio.run(self.serve(ready))
+            except BaseException as exc:  # handed to the caller below (a port in use, say)
+                if ready.is_set():
+                    log.exception("the web console stopped")
+                failed.append(exc)
+                ready.set()
+
+        self._thread = threading.Thread(target=run, name="manyhands-web", daemon=True)
         self._thread.start()
         if not ready.wait(timeout):
             raise RuntimeError("the web console did not start")
+        if failed:
+            raise failed[0]
         return self
 
     def stop_thread(self, timeout: float = 60.0) -> None:
@@ -223,7 +277,7 @@ class WebConsole:
     async def _token_middleware(self, request: web.Request, handler):
         if not self._token_ok(request):
             self.hub.counts["token_refused"] += 1
-            log.warning("refused %s %s: missing or wrong token", request.remote, request.path)
+            log.warning("refused %s %s: missing or wrong token", request.remote, _loggable(request.path))
             return web.Response(status=403, text="manyhands: missing or wrong token; open the address "
                                                  "`manyhands serve` printed (it carries the token).\n")
         response = await handler(request)
@@ -239,22 +293,24 @@ class WebConsole:
     def _page(self, name: str):
         async def handler(request: web.Request) -> web.Response:
             """The page, never cached (it is small, and a stale one would speak an old protocol)."""
-            html = (STATIC / name).read_text(encoding="utf-8")
-            return web.Response(text=html, content_type="text/html", headers={"Cache-Control": "no-store"})
+            html = self.static.read(name)
+            if html is None:
+                raise web.HTTPNotFound()
+            return web.Response(body=html, content_type="text/html", charset="utf-8",
+                                headers={"Cache-Control": "no-store"})
         return handler
 
     async def _static(self, request: web.Request) -> web.Response:
-        parts = Path(request.match_info["path"]).parts
-        if any(p in ("..", "") or p.startswith(".") for p in parts):
+        requested = request.match_info["path"]
+        body = self.static.read(requested)  # a lookup among the folder's own files, never a path join
+        if body is None:
+            self.hub.counts["static_refused"] += 1
+            log.warning("no static file %s (asked by %s)", _loggable(requested), request.remote)
             raise web.HTTPNotFound()
-        item = STATIC.joinpath(*parts)
-        if not item.is_file():
-            raise web.HTTPNotFound()
-        kind = {".js": "text/javascript", ".css": "text/css", ".html": "text/html"}.get(Path(parts[-1]).suffix,
-                                                                                       "application/octet-stream")
         # The page scripts change with the package; only the pinned three.js may be cached.
-        cache = "max-age=86400" if parts[0] == "vendor" else "no-cache"
-        return web.Response(body=item.read_bytes(), content_type=kind, headers={"Cache-Control": cache})
+        cache = "max-age=86400" if requested.startswith("vendor/") else "no-cache"
+        return web.Response(body=body, content_type=self.static.content_type(requested),
+                            headers={"Cache-Control": cache, "X-Content-Type-Options": "nosniff"})
 
     async def _stats(self, request: web.Request) -> web.Response:
         return web.json_response(self.stats())
@@ -287,6 +343,7 @@ class WebConsole:
             "config": controller.config.to_dict(),
             "episodes": controller.results,
             "error": controller.error,
+            "pipeline": controller.health(),
         }
 
     # ------------------------------------------------------------------ websockets
@@ -311,7 +368,16 @@ class WebConsole:
             async for msg in ws:
                 try:
                     if msg.type == WSMsgType.BINARY:
-                        frame = parse_frame(msg.data, received_ms=time.time() * 1000.0)
+                        now_ms = time.time() * 1000.0
+                        frame = parse_frame(msg.data, received_ms=now_ms)
+                        if not capture_time_ok(frame.capture_ms, now_ms):
+                            # Not a clock estimate; the frame is dropped (its time would skew the latency).
+                            hub.counts["clock_dropped"] += 1
+                            if hub.counts["clock_dropped"] in (1, 10, 100) or hub.counts["clock_dropped"] % 1000 == 0:
+                                log.warning("dropped camera frame(s) whose capture time is %.3g ms from the "
+                                            "server's clock (%d so far)", frame.capture_ms - now_ms,
+                                            hub.counts["clock_dropped"])
+                            continue
                         if not hub.accept_rate(self.options.max_fps):
                             hub.counts["rate_dropped"] += 1
                             continue
@@ -319,14 +385,11 @@ class WebConsole:
                         hub.arrivals.append(time.monotonic())
                         self.source.push(frame)
                     elif msg.type == WSMsgType.TEXT:
-                        message = parse_text(msg.data)
-                        if message["type"] == "ping":
-                            await ws.send_json({"type": "pong", "t": message.get("t"),
-                                                "server": time.time() * 1000.0})
-                        elif message["type"] == "rtt" and isinstance(message.get("ms"), (int, float)):
-                            hub.camera_rtt_ms = float(message["ms"])
-                            hub.camera_page = {k: message[k] for k in ("sent", "skipped", "grab")
-                                               if isinstance(message.get(k), (int, float, str))}
+                        await self._camera_message(ws, parse_text(msg.data))
+                    elif msg.type == WSMsgType.ERROR:  # the connection failed: not the page's message
+                        log.info("camera socket error: %s", ws.exception())
+                    else:
+                        raise BadMessage(f"unexpected websocket message of type {msg.type!r}")
                 except BadMessage as exc:
                     hub.counts["bad_messages"] += 1
                     log.warning("dropped a camera message: %s", exc)
@@ -336,9 +399,28 @@ class WebConsole:
             log.info("camera disconnected")
         return ws
 
+    async def _camera_message(self, ws: web.WebSocketResponse, message: dict[str, Any]) -> None:
+        """Answer a ping, or store the page's own figures (each bounded: a bad one drops the message)."""
+        hub, kind = self.hub, message["type"]
+        if kind == "ping":
+            t = bounded(message.get("t"), -1e15, 1e15)  # a page clock in ms, echoed back
+            if t is None:
+                raise BadMessage("ping without a finite time")
+            await ws.send_json({"type": "pong", "t": t, "server": time.time() * 1000.0})
+        elif kind == "rtt":
+            rtt = bounded(message.get("ms"), 0.0, MAX_RTT_MS)
+            if rtt is None:
+                raise BadMessage(f"rtt outside 0..{MAX_RTT_MS:.0f} ms")
+            hub.camera_rtt_ms = rtt
+            page: dict[str, Any] = {k: v for k in ("sent", "skipped")
+                                    if (v := bounded(message.get(k), 0, MAX_COUNT)) is not None}
+            if message.get("grab") in ("track", "video"):
+                page["grab"] = message["grab"]
+            hub.camera_page = page
+
     async def _ws_operator(self, request: web.Request) -> web.WebSocketResponse:
         hub = self.hub
-        ws = web.WebSocketResponse(max_msg_size=64 * 1024, heartbeat=10.0, compress=False)
+        ws = web.WebSocketResponse(max_msg_size=OPERATOR_MAX_MSG, heartbeat=10.0, compress=False)
         await ws.prepare(request)
         if hub.operator is not None:
             hub.counts["busy_refused"] += 1
@@ -349,9 +431,12 @@ class WebConsole:
         sender = asyncio.create_task(self._send_states(ws))
         try:
             async for msg in ws:
-                if msg.type != WSMsgType.TEXT:
+                if msg.type == WSMsgType.ERROR:  # the connection failed (not the page's message): it ends here
+                    log.info("operator socket error: %s", ws.exception())
                     continue
                 try:
+                    if msg.type != WSMsgType.TEXT:
+                        raise BadMessage(f"unexpected websocket message of type {msg.type!r}")
                     self._operator_message(parse_text(msg.data))
                 except (BadMessage, ValueError) as exc:
                     hub.counts["bad_messages"] += 1
@@ -366,12 +451,18 @@ class WebConsole:
         if kind == "command":
             self.controller.command(str(message.get("command")))
         elif kind == "configure":
-            self.controller.configure(ConsoleConfig(task=str(message.get("task")), object=message.get("object"),
+            obj = message.get("object")
+            if obj is not None and not isinstance(obj, str):  # a name or none; it is echoed in every state
+                raise BadMessage("configure: the object is not a name")
+            self.controller.configure(ConsoleConfig(task=str(message.get("task")), object=obj,
                                                     hand=str(message.get("hand", "any"))))
-        elif kind == "stats" and isinstance(message.get("fps"), (int, float)):
-            self.hub.operator_fps = float(message["fps"])
-            if isinstance(message.get("paint_fps"), (int, float)):
-                self.hub.operator_paint_fps = float(message["paint_fps"])
+        elif kind == "stats":
+            fps, paint = (bounded(message.get(k), 0.0, MAX_PAGE_FPS) for k in ("fps", "paint_fps"))
+            if fps is None or (paint is None and "paint_fps" in message):
+                raise BadMessage(f"stats outside 0..{MAX_PAGE_FPS:.0f} per second")
+            self.hub.operator_fps = fps
+            if paint is not None:
+                self.hub.operator_paint_fps = paint
         else:
             raise BadMessage(f"unknown operator message type {kind!r}")
 
@@ -394,6 +485,8 @@ class WebConsole:
             if hub.scene is not None and hub.scene is not sent_scene:
                 sent_scene = hub.scene
                 await ws.send_str(json.dumps(hub.scene))
+            while hub.notices:
+                await ws.send_json(hub.notices.popleft())
             camera = (hub.camera is not None, round(hub.camera_fps(), 1), hub.camera_rtt_ms)
             if camera != last_camera:  # also while the pipeline waits for a camera and posts nothing
                 last_camera = camera
@@ -414,6 +507,25 @@ async def _send_quietly(ws: web.WebSocketResponse, message: dict) -> None:
         await ws.send_json(message)
     except (ConnectionError, RuntimeError):
         pass
+
+
+def _loggable(text: str) -> str:
+    """A client's path for a log line: escaped (no newlines or control characters) and cut short."""
+    shown = ascii(text[:MAX_LOGGED_PATH])
+    return shown if len(text) <= MAX_LOGGED_PATH else f"{shown}... ({len(text)} characters)"
+
+
+def _listen_error(exc: OSError, host: str, port: int) -> UserError:
+    """The one line for an address the console cannot listen on."""
+    if exc.errno == errno.EADDRINUSE:
+        return UserError(f"port {port} is in use on {host}; pass --port with another one (0 picks a free one)")
+    if exc.errno in (errno.EACCES, errno.EPERM):
+        return UserError(f"not allowed to listen on port {port} of {host} (ports below 1024 need privileges); "
+                         "pass --port 1024 or higher")
+    if exc.errno == errno.EADDRNOTAVAIL:
+        return UserError(f"cannot listen on {host}: it is not an address of this machine; pass --host 127.0.0.1, "
+                         "0.0.0.0 or one of its addresses")
+    return UserError(f"cannot listen on {host} port {port}: {exc.strerror or exc}")
 
 
 def _default_detector(hand: str):

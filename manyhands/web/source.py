@@ -14,6 +14,13 @@ handled even with no camera. ``interrupt()`` ends the stream once (the
 operator picked another task while calibrating). ``finish()`` (server shutdown) makes ``read()``
 return None: the end of the stream, which ends calibration, the wait for start,
 or the episode (which is then saved) the ordinary way.
+
+Timestamps. Every frame's timestamp is the server's monotonic clock when
+:meth:`~BrowserCameraSource.push` received it (seconds since the source was
+made), made strictly increasing: the detector's VIDEO mode refuses a timestamp
+that does not increase, for good, so it never sees the page's own capture time
+(which is a client's number: the server checks it and keeps it for the latency
+figure only).
 """
 
 from __future__ import annotations
@@ -47,10 +54,14 @@ class BrowserCameraSource(FrameSource):
     def __init__(self, fps: float = 30.0, clock_origin_ms: float | None = None) -> None:
         super().__init__()
         self._nominal_fps = float(fps)
-        # Frame timestamps are seconds since the server started (the detector's VIDEO mode wants them increasing).
+        # Wall-clock ms when the source was made (pages and tests compare capture times with it).
         self.clock_origin_ms = time.time() * 1000.0 if clock_origin_ms is None else clock_origin_ms
+        # Frame timestamps: seconds on the server's monotonic clock since this origin, strictly increasing.
+        self._mono_origin = time.monotonic()
+        self._last_timestamp = -1.0
         self._cond = threading.Condition()
         self._latest: FrameMessage | None = None
+        self._latest_at = 0.0  # when the newest frame arrived (monotonic seconds)
         self._connected = False
         self._announce_gap = False  # give one "no hand" frame after a disconnect
         self._wake = False  # a command arrived: give one "no hand" frame so the loop handles it
@@ -65,10 +76,11 @@ class BrowserCameraSource(FrameSource):
     # ------------------------------------------------------- event-loop side
     def push(self, message: FrameMessage) -> None:
         """Hand over a received frame (replacing one the pipeline has not read yet)."""
+        arrived = time.monotonic()
         with self._cond:
             if self._latest is not None:
                 self.stats.dropped_stale += 1
-            self._latest = message
+            self._latest, self._latest_at = message, arrived
             self.stats.received += 1
             self._cond.notify_all()
 
@@ -126,6 +138,7 @@ class BrowserCameraSource(FrameSource):
                     self._interrupt = False
                     return None
                 message, self._latest = self._latest, None
+                arrived = self._latest_at
                 if message is None:  # a disconnect or a command, and no frame: the hand holds still
                     self._announce_gap = self._wake = False
                     self.stats.hold_frames += 1
@@ -144,8 +157,13 @@ class BrowserCameraSource(FrameSource):
             self.current = message
             self.current_read_ms = time.time() * 1000.0
             self._last_size = (message.width, message.height)
-            return CameraFrame(timestamp=(message.capture_ms - self.clock_origin_ms) / 1000.0, rgb=rgb,
-                               index=self._index)
+            return CameraFrame(timestamp=self._stamp(arrived), rgb=rgb, index=self._index)
 
     def _now(self) -> float:
-        return (time.time() * 1000.0 - self.clock_origin_ms) / 1000.0
+        return self._stamp(time.monotonic())
+
+    def _stamp(self, monotonic_s: float) -> float:
+        # Strictly increasing by at least a millisecond (the detector rounds to whole ms).
+        timestamp = max(monotonic_s - self._mono_origin, self._last_timestamp + 1e-3)
+        self._last_timestamp = timestamp
+        return timestamp

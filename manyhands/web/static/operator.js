@@ -236,6 +236,8 @@ function showState(st) {
   else if (s.mode === "recording" && !s.tracking) hint = "Hand lost: the robot holds still.";
   else if (s.mode === "ready" || s.mode === "saved") hint = "Press Start (s) to record an episode.";
   setText("hint", hint);
+  // A stage that failed and was restarted stays on the page for a while (the server clears it).
+  setText("alert", st.warning || "");
   const recording = s.mode === "recording";
   const idle = s.mode === "ready" || s.mode === "saved";
   setDisabled("start", !idle);
@@ -285,7 +287,8 @@ function connect() {
       pendingImageFor = msg.has_image ? msg : null;
     } else if (msg.type === "busy") {
       busy = true; setPill("link", "busy", false); setText("hint", msg.message);
-    } else if (msg.type === "error") setText("hint", `The pipeline stopped: ${msg.message}`);
+    } else if (msg.type === "warning") setText("alert", msg.message);
+    else if (msg.type === "error") setText("alert", `The pipeline stopped: ${msg.message}`);
   };
 }
 
