@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 from manyhands.errors import UserError
@@ -66,41 +65,48 @@ def _list(args: argparse.Namespace) -> int:
     return 0
 
 
+# Longest video `envs render` writes, in control steps (the longest episode is 250).
+MAX_STEPS = 10_000
+
+
 def _render(args: argparse.Namespace) -> int:
+    from manyhands.files import atomic_output
+    from manyhands.sim.registration import make_env
+    from manyhands.sim.rendering import check_image_size, choose_gl_backend
+
     suffix = args.out.suffix.lower()
     if suffix not in (".png", ".mp4"):
         raise UserError(f"--out must end in .png or .mp4, got {args.out}")
-    if "DISPLAY" not in os.environ:
-        # Headless: render offscreen through EGL (works on a CPU, too).
-        os.environ.setdefault("MUJOCO_GL", "egl")
-    import gymnasium as gym
+    if args.out.is_dir():
+        raise UserError(f"--out {args.out} is a folder; give a file name")
+    check_image_size(args.width, args.height)
+    if not 0 <= args.steps <= MAX_STEPS:
+        raise UserError(f"--steps must be from 0 to {MAX_STEPS}, got {args.steps}")
+    choose_gl_backend()  # before MuJoCo is imported: it reads MUJOCO_GL once
     import imageio.v2 as imageio
 
-    import manyhands  # noqa: F401  (registers the ids)
-
-    env_id = args.id if "/" in args.id else f"manyhands/{args.id}"
     kwargs = {"hand": args.hand, "render_mode": "rgb_array", "render_width": args.width,
               "render_height": args.height, "render_camera": args.camera}
     if args.object is not None:
         kwargs["object"] = args.object
     if args.ycb_root is not None:
         kwargs["ycb_root"] = args.ycb_root
-    env = gym.make(env_id, **kwargs)
+    env = make_env(args.id, **kwargs)
     try:
         env.reset(seed=args.seed)
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        if suffix == ".png":
-            imageio.imwrite(args.out, env.render())
-        else:
-            env.action_space.seed(args.seed)
-            frames = [env.render()]
-            for _ in range(args.steps):
-                action = env.action_space.sample() if args.actions == "random" else 0 * env.action_space.sample()
-                _, _, terminated, truncated, _ = env.step(action)
-                frames.append(env.render())
-                if terminated or truncated:
-                    break
-            imageio.mimwrite(args.out, frames, fps=env.metadata["render_fps"], macro_block_size=8)
+        with atomic_output(args.out) as tmp:
+            if suffix == ".png":
+                imageio.imwrite(tmp, env.render())
+            else:
+                env.action_space.seed(args.seed)
+                frames = [env.render()]
+                for _ in range(args.steps):
+                    action = env.action_space.sample() if args.actions == "random" else 0 * env.action_space.sample()
+                    _, _, terminated, truncated, _ = env.step(action)
+                    frames.append(env.render())
+                    if terminated or truncated:
+                        break
+                imageio.mimwrite(tmp, frames, fps=env.metadata["render_fps"], macro_block_size=8)
     finally:
         env.close()
     print(args.out)

@@ -64,6 +64,7 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _build_custom(args: argparse.Namespace) -> int:
+    from manyhands.files import atomic_output, removed_if_left_empty
     from manyhands.hand.shape import HandShape
     from manyhands.robots.customized import build_customized_hand
 
@@ -74,23 +75,30 @@ def _build_custom(args: argparse.Namespace) -> int:
     else:
         shape = HandShape()
     hand = build_customized_hand(shape)
-    args.out.mkdir(parents=True, exist_ok=True)
     hand.compile()  # fail here, not in a user's loader, if the model is invalid
-    (args.out / "hand.xml").write_text(hand.spec.to_xml())
-    shape.save(args.out / "shape.json")
-    if args.render:
-        _write_png(args.out / "hand.png", hand)
+    image = _render_image(hand) if args.render else None  # a failed render writes nothing
+    with removed_if_left_empty(args.out) as out:
+        with atomic_output(out / "hand.xml") as tmp:
+            tmp.write_text(hand.spec.to_xml())
+        with atomic_output(out / "shape.json") as tmp:
+            shape.save(tmp)
+        if image is not None:
+            _write_png(out / "hand.png", image)
     print(json.dumps({"hand_xml": str(args.out / "hand.xml"), "shape": shape.to_dict()}, indent=2))
     return 0
 
 
 def _render(args: argparse.Namespace) -> int:
     from manyhands.robots.registry import build_hand
+    from manyhands.sim.rendering import check_image_size
 
     kwargs = {"seed": args.seed} if args.seed is not None else {}
     if kwargs and args.name != "customized":
         raise UserError("--seed applies to the customized hand only")
-    _write_png(args.out, build_hand(args.name, **kwargs), args.width, args.height)
+    if args.out.suffix.lower() != ".png":
+        raise UserError(f"--out must end in .png, got {args.out}")
+    check_image_size(args.width, args.height)
+    _write_png(args.out, _render_image(build_hand(args.name, **kwargs), args.width, args.height))
     print(args.out)
     return 0
 
@@ -104,10 +112,17 @@ def _add(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_png(path: Path, hand, width: int = 640, height: int = 480) -> None:
-    import imageio.v3 as iio
-
+def _render_image(hand, width: int = 640, height: int = 480):
+    """An RGB picture of ``hand`` (the GL backend is chosen inside render_hand)."""
     from manyhands.robots.render import render_hand
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    iio.imwrite(path, render_hand(hand, width, height))
+    return render_hand(hand, width, height)
+
+
+def _write_png(path: Path, image) -> None:
+    import imageio.v3 as iio
+
+    from manyhands.files import atomic_output
+
+    with atomic_output(path) as tmp:
+        iio.imwrite(tmp, image)

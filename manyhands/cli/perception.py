@@ -48,7 +48,13 @@ def _fit_shape(world: list[np.ndarray], labels: list[str]) -> dict[str, Any] | N
 
 
 def _detect(args: argparse.Namespace) -> int:
+    import math
+
     from manyhands.data.landmark_stream import LandmarkStreamWriter
+    from manyhands.errors import UserError
+
+    if args.fps is not None and not (math.isfinite(args.fps) and 0 < args.fps <= 10_000):
+        raise UserError(f"--fps must be a frame rate above 0 (frames per second), got {args.fps}")
     from manyhands.perception.detector import HandDetector
     from manyhands.perception.sources import VideoFileSource
 

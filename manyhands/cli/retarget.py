@@ -53,17 +53,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _retarget(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from manyhands.files import atomic_output
     from manyhands.hand.fitting import mirror_left
+    from manyhands.hand.landmark_array import load_landmark_array
     from manyhands.retarget.config import RetargetConfig
     from manyhands.retarget.online import OnlineRetargeter
     from manyhands.retarget.optimizer import retarget_trajectory
     from manyhands.robots.registry import build_hand
 
-    landmarks = np.load(args.landmarks)
-    if landmarks.ndim != 3 or landmarks.shape[1:] != (21, 3):
-        raise UserError(f"{args.landmarks}: expected a (T, 21, 3) array, got {landmarks.shape}")
-    if not np.all(np.isfinite(landmarks)):
-        raise UserError(f"{args.landmarks}: landmarks contain NaN or inf (drop or fill those frames first)")
+    if args.out.is_dir():
+        raise UserError(f"--out {args.out} is a folder; give a .npy file name")
+    if args.json not in (None, "-") and Path(args.json).is_dir():
+        raise UserError(f"--json {args.json} is a folder; give a file name")
+    landmarks = load_landmark_array(args.landmarks)
     hand = build_hand(args.hand)
     config = RetargetConfig.from_yaml(args.config) if args.config else RetargetConfig(hand=hand.name)
     if args.mode == "online":
@@ -77,8 +79,11 @@ def _retarget(args: argparse.Namespace) -> int:
         cost = "position"
         source = mirror_left(landmarks) if args.left else landmarks
         result = retarget_trajectory(source, hand, config, include_root=False)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    np.save(args.out, result.q)
+    if not np.all(np.isfinite(result.q)):  # the checks above should make this impossible: a solver bug
+        raise RuntimeError(f"retargeting {args.landmarks} gave non-finite joint values")
+    # np.save(path) would append .npy to a temporary name: write through a file object.
+    with atomic_output(args.out) as tmp, open(tmp, "wb") as f:
+        np.save(f, result.q)
     ms = result.frame_ms
     summary = {
         "hand": hand.name,
@@ -99,7 +104,8 @@ def _retarget(args: argparse.Namespace) -> int:
         json.dump(summary, sys.stdout, indent=2)
         print()
     elif args.json:
-        Path(args.json).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        with atomic_output(args.json) as tmp:
+            tmp.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     else:
         print(
             f"{summary['frames']} frames -> {args.out}: median {summary['median_ms']:.3f} ms/frame, "

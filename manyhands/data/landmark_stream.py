@@ -81,6 +81,7 @@ class LandmarkStreamWriter:
             raise UserError(f"{self.path}: give the final name, not the .partial.h5 one")
         if self.path.exists() and not overwrite:
             raise FileExistsError(f"{self.path} exists")
+        self._overwrite = overwrite
         self.partial = partial_path(self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: h5py.File | None = h5py.File(self.partial, "w")
@@ -112,7 +113,7 @@ class LandmarkStreamWriter:
         self._file.attrs.update({"complete": True, "n_frames": self.n_frames})
         self._file.close()
         self._file = None
-        return finish_atomically(self.partial, self.path)
+        return finish_atomically(self.partial, self.path, overwrite=self._overwrite)
 
     def discard(self) -> None:
         """Abandon the stream and delete the partial file."""

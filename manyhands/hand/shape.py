@@ -92,6 +92,11 @@ SHAPE_COMPONENTS: tuple[ShapeComponent, ...] = (
     ShapeComponent("palm_arch", "outer knuckles dropped palmar, 3 mm per SD at the little finger"),
 )
 N_SHAPE = len(SHAPE_COMPONENTS)
+# Allowed range of a shape parameter read from a file or a command line, in
+# standard deviations: +-5 SD spans every adult hand (size alone: 132 to 233 mm long),
+# far beyond the +-3 SD that :meth:`HandShape.random` draws; 1e9 would be a 4-km hand.
+MAX_ABS_BETA = 5.0
+MAX_SHAPE_FILE_BYTES = 1 << 20  # a shape.json is a few hundred bytes
 
 
 @dataclass(frozen=True)
@@ -239,12 +244,31 @@ class HandShape:
             "hand_length_m": self.rest_skeleton().hand_length,
         }
 
+    def check_range(self, what: str = "hand shape") -> HandShape:
+        """Refuse parameters beyond +-``MAX_ABS_BETA`` standard deviations (no human hand); returns self."""
+        worst = int(np.argmax(np.abs(self.betas)))
+        if abs(self.betas[worst]) > MAX_ABS_BETA:
+            raise UserError(
+                f"{what}: parameter {SHAPE_COMPONENTS[worst].name} is {self.betas[worst]:.4g} standard "
+                f"deviations; each must lie within -{MAX_ABS_BETA:g} to +{MAX_ABS_BETA:g}"
+            )
+        return self
+
     @classmethod
-    def from_dict(cls, data: dict) -> HandShape:
-        """Inverse of :meth:`to_dict`; checks the parameter count."""
-        if "betas" not in data:
-            raise UserError("a hand shape file needs a 'betas' list")
-        return cls(np.asarray(data["betas"], dtype=float))
+    def from_dict(cls, data: dict, what: str = "hand shape") -> HandShape:
+        """Inverse of :meth:`to_dict`; checks the parameter count, types and range (``what`` names the source)."""
+        if not isinstance(data, dict) or "betas" not in data:
+            raise UserError(f"{what}: needs a 'betas' list of {N_SHAPE} numbers")
+        betas = data["betas"]
+        if not isinstance(betas, list | tuple) or not all(
+            isinstance(b, int | float) and not isinstance(b, bool) for b in betas
+        ):
+            raise UserError(f"{what}: 'betas' must be a list of {N_SHAPE} numbers, got {str(betas)[:80]}")
+        if len(betas) != N_SHAPE:
+            raise UserError(f"{what}: a hand shape has {N_SHAPE} parameters, got {len(betas)}")
+        if not np.all(np.isfinite(betas)):
+            raise UserError(f"{what}: hand shape parameters must be finite")
+        return cls(np.asarray(betas, dtype=float)).check_range(what)
 
     def save(self, path: str | Path) -> None:
         """Write the shape as JSON."""
@@ -253,11 +277,14 @@ class HandShape:
     @classmethod
     def load(cls, path: str | Path) -> HandShape:
         """Read a shape written by :meth:`save`."""
+        path = Path(path)
+        if path.is_file() and path.stat().st_size > MAX_SHAPE_FILE_BYTES:
+            raise UserError(f"{path}: {path.stat().st_size} bytes is too big for a hand shape file")
         try:
-            data = json.loads(Path(path).read_text())
-        except json.JSONDecodeError as exc:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise UserError(f"{path}: not a JSON hand shape ({exc})") from exc
-        return cls.from_dict(data)
+        return cls.from_dict(data, str(path))
 
 
 def shape_params(betas: np.ndarray) -> np.ndarray:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.hand.fitting import fit_pose, fit_shape
 from manyhands.hand.shape import HandShape
 from manyhands.hand.skeleton import FINGER_LANDMARKS, WRIST
@@ -59,17 +60,25 @@ class Calibration:
         }
 
     @classmethod
-    def from_dict(cls, data: dict) -> Calibration:
-        """Inverse of :meth:`to_dict`."""
-        return cls(
-            shape=HandShape.from_dict(data["shape"]),
-            sigma=np.asarray(data["sigma"], dtype=float),
-            wrist_pos=np.asarray(data["wrist_pos"], dtype=float),
-            wrist_rot=np.asarray(data["wrist_rot"], dtype=float),
-            frames=int(data["frames"]),
-            handedness=data.get("handedness", "Right"),
-            extra=data.get("extra", {}),
-        )
+    def from_dict(cls, data: dict, what: str = "calibration") -> Calibration:
+        """Inverse of :meth:`to_dict`; a missing or malformed field is a :class:`UserError` naming ``what``."""
+        try:
+            calibration = cls(
+                shape=HandShape.from_dict(data["shape"], f"{what} shape"),
+                sigma=np.asarray(data["sigma"], dtype=float),
+                wrist_pos=np.asarray(data["wrist_pos"], dtype=float).reshape(3),
+                wrist_rot=np.asarray(data["wrist_rot"], dtype=float).reshape(3, 3),
+                frames=int(data["frames"]),
+                handedness=str(data.get("handedness", "Right")),
+                extra=dict(data.get("extra", {})),
+            )
+        except UserError:
+            raise
+        except (KeyError, TypeError, ValueError) as exc:
+            raise UserError(f"{what}: missing or malformed field ({type(exc).__name__}: {exc})") from None
+        if not all(np.isfinite(v).all() for v in (calibration.sigma, calibration.wrist_pos, calibration.wrist_rot)):
+            raise UserError(f"{what}: sigma, wrist_pos and wrist_rot must be finite")
+        return calibration
 
     def save(self, path: str | Path) -> None:
         """Write as JSON."""
@@ -78,7 +87,11 @@ class Calibration:
     @classmethod
     def load(cls, path: str | Path) -> Calibration:
         """Read a calibration written by :meth:`save`."""
-        return cls.from_dict(json.loads(Path(path).read_text()))
+        try:
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise UserError(f"{path}: not a JSON calibration ({exc})") from None
+        return cls.from_dict(data, str(path))
 
 
 def mean_bend(world: np.ndarray) -> float:

@@ -144,35 +144,48 @@ class RetargetConfig:
     # ------------------------------------------------------------------ loading
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> RetargetConfig:
-        """Build from a plain dict (YAML/JSON), rejecting unknown keys."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
+    def from_dict(cls, data: dict[str, Any], what: str = "RetargetConfig") -> RetargetConfig:
+        """Build from a plain dict (YAML/JSON), rejecting unknown keys and values of the wrong type."""
+        if not isinstance(data, dict):
+            raise UserError(f"{what}: a retarget config is a mapping of field names")
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(map(str, set(data) - set(fields)))
         if unknown:
-            raise UserError(f"RetargetConfig: unknown fields {unknown}")
-        data = dict(data)
-        if data.get("keypoints") is not None:
-            kp = data["keypoints"]
-            # YAML may give a {site: landmark} mapping or a list of pairs.
-            items = kp.items() if isinstance(kp, dict) else kp
-            data["keypoints"] = tuple((str(s), str(lm)) for s, lm in items)
-        for name in ("palm_offset", "arm_origin"):
-            if data.get(name) is not None:
-                data[name] = tuple(float(v) for v in data[name])
-        if "weights" in data and data["weights"] is not None:
-            data["weights"] = {str(k): float(v) for k, v in data["weights"].items()}
-        return cls(**data)
+            raise UserError(f"{what}: unknown fields {unknown}")
+        if "hand" not in data:
+            raise UserError(f"{what}: missing 'hand' (the registered hand it is for)")
+        out: dict[str, Any] = {}
+        for name, value in data.items():
+            kind = str(fields[name].type)
+            if value is None and kind.endswith("| None"):
+                out[name] = None
+            elif name == "hand":
+                if not isinstance(value, str):
+                    raise UserError(f"{what}: 'hand' must be a hand name, got {value!r:.60}")
+                out[name] = value
+            elif name == "keypoints":
+                out[name] = _keypoint_pairs(value, what)
+            elif name in ("palm_offset", "arm_origin"):
+                if not isinstance(value, list | tuple) or len(value) != 3:
+                    raise UserError(f"{what}: {name!r} must be three numbers, got {value!r:.60}")
+                out[name] = tuple(_number(v, f"{name}[{i}]", what) for i, v in enumerate(value))
+            elif name == "weights":
+                if not isinstance(value, dict):
+                    raise UserError(f"{what}: 'weights' must map landmark names to numbers, got {value!r:.60}")
+                out[name] = {str(k): _number(v, f"weights[{k!r}]", what) for k, v in value.items()}
+            elif kind == "int":
+                out[name] = int(_number(value, name, what, integer=True))
+            else:  # float and float | None fields
+                out[name] = _number(value, name, what)
+        return cls(**out)
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> RetargetConfig:
         """Load a config from a YAML file whose keys are the field names."""
-        import yaml
+        from manyhands.config_files import load_yaml
 
-        with open(path, encoding="utf-8") as f:
-            data = yaml.safe_load(f) or {}
-        if not isinstance(data, dict):  # a malformed file is bad input (the CLI reports ValueErrors)
-            raise UserError(f"{path}: a retarget config is a mapping of field names")
-        return cls.from_dict(data)
+        data = load_yaml(path, "retarget config")
+        return cls.from_dict(data if data is not None else {}, f"retarget config {str(path)!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-dict form (round-trips through :meth:`from_dict`)."""
@@ -225,6 +238,33 @@ class RetargetConfig:
         if landmark == "palm":
             return self.palm_weight
         return self.tip_weight if is_tip(landmark) else self.middle_weight
+
+
+def _number(value: Any, name: str, what: str, integer: bool = False) -> float:
+    """A config value that must be a finite number (YAML reads ``1e-5`` as a string: that is accepted)."""
+    if isinstance(value, str) and not integer:
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+    ok = isinstance(value, int) if integer else isinstance(value, int | float)
+    if isinstance(value, bool) or not ok or not np.isfinite(value):
+        expected = "a whole number" if integer else "a finite number"
+        raise UserError(f"{what}: {name!r} must be {expected}, got {value!r:.60}")
+    return value
+
+
+def _keypoint_pairs(value: Any, what: str) -> tuple[tuple[str, str], ...]:
+    """``keypoints`` as (site, landmark) string pairs, from a {site: landmark} mapping or a list of pairs."""
+    items = value.items() if isinstance(value, dict) else value
+    if not isinstance(items, list | tuple) and not isinstance(value, dict):
+        raise UserError(f"{what}: 'keypoints' must map sites to landmarks or list [site, landmark] pairs")
+    pairs = []
+    for pair in items:
+        if not isinstance(pair, list | tuple) or len(pair) != 2 or not all(isinstance(x, str) for x in pair):
+            raise UserError(f"{what}: keypoint {pair!r:.60} is not a [site, landmark] pair of names")
+        pairs.append((pair[0], pair[1]))
+    return tuple(pairs)
 
 
 def human_flat_keypoints(operator: HandShape | None = None) -> dict[str, np.ndarray]:

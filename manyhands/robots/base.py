@@ -18,6 +18,11 @@ import numpy as np
 
 from manyhands.errors import UserError
 from manyhands.hand.skeleton import FINGERS, LANDMARK_NAMES
+from manyhands.user_cache import route_mujoco_log
+
+# Every model manyhands simulates is built from a RobotHand, so this is the one
+# place that keeps MuJoCo's MUJOCO_LOG.TXT out of the user's working folder.
+route_mujoco_log()
 
 ROOT_BODY = "hand_root"
 ROOT_JOINTS: tuple[str, ...] = ("root_tx", "root_ty", "root_tz", "root_rx", "root_ry", "root_rz")

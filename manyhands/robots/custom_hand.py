@@ -44,10 +44,11 @@ from typing import Any
 
 import mujoco
 import numpy as np
-import yaml
 
+from manyhands.config_files import load_yaml
 from manyhands.errors import UserError
 from manyhands.hand.skeleton import FINGERS, LANDMARK_NAMES
+from manyhands.robots import hand_yaml as hy
 from manyhands.robots import mjcf_utils as mu
 from manyhands.robots.base import ROOT_BODY, Coupling, Keypoint, RobotHand, add_flying_root
 from manyhands.robots.registry import register_hand
@@ -60,18 +61,8 @@ _TOP_KEYS = {
 }
 
 
-def _vec3(value: Any, what: str) -> tuple[float, float, float]:
-    try:
-        out = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise UserError(f"{what}: expected three numbers, got {value!r}") from None
-    if len(out) != 3:
-        raise UserError(f"{what}: expected three numbers, got {value!r}")
-    return out  # type: ignore[return-value]
-
-
 def _direction(value: Any, what: str) -> tuple[float, float, float]:
-    vec = mu.parse_axis(value) if isinstance(value, str) else np.asarray(_vec3(value, what))
+    vec = mu.parse_axis(value) if isinstance(value, str) else np.asarray(hy.vec3(value, what))
     if np.linalg.norm(vec) < 1e-9:
         raise UserError(f"{what}: the direction must not be zero")
     return tuple(float(v) for v in vec / np.linalg.norm(vec))  # type: ignore[return-value]
@@ -220,67 +211,74 @@ class HandConfig:
         """Build a config from a parsed YAML mapping (relative model paths resolve against source_dir)."""
         if not isinstance(data, dict):
             raise UserError(f"hand config: expected a mapping, got {type(data).__name__}")
-        unknown = sorted(set(data) - _TOP_KEYS)
-        if unknown:
-            raise UserError(f"hand config {data.get('name')!r}: unknown keys {unknown}")
+        where = f"hand config {str(data.get('name'))[:40]!r}"
+        hy.mapping(data, where, _TOP_KEYS)
         for key in ("name", "model", "base_body", "fingers", "keypoints"):
             if key not in data:
-                raise UserError(f"hand config {data.get('name')!r}: missing required key {key!r}")
-        name = str(data["name"])
+                raise UserError(f"{where}: missing required key {key!r}")
+        name = hy.text(data["name"], "hand config 'name'")
+        h = f"hand {name!r}"
         fingers_raw = data["fingers"]
         if not isinstance(fingers_raw, dict):
-            raise UserError(f"hand {name!r}: 'fingers' must map finger name -> list of joints")
-        fingers = tuple((str(f), tuple(str(j) for j in (joints or ()))) for f, joints in fingers_raw.items())
-        frame = data.get("frame", {}) or {}
-        extra_frame = sorted(set(frame) - {"distal", "thumb", "wrist_pos"})
-        if extra_frame:
-            raise UserError(f"hand {name!r}: unknown keys in 'frame': {extra_frame}")
+            raise UserError(f"{h}: 'fingers' must map finger name -> list of joints")
+        fingers = tuple(
+            (hy.text(f, f"{h} finger name"), hy.names(joints, f"{h} fingers.{f}")) for f, joints in fingers_raw.items()
+        )
+        frame = hy.mapping(data.get("frame"), f"{h} 'frame'", {"distal", "thumb", "wrist_pos"})
         keypoints = []
-        for item in data["keypoints"] or ():
+        for item in hy.items(data["keypoints"], f"{h} 'keypoints'"):
             if not isinstance(item, dict) or "landmark" not in item:
-                raise UserError(f"hand {name!r}: every keypoint needs a 'landmark' (got {item!r})")
-            bad = sorted(set(item) - {"landmark", "site", "body", "pos", "name"})
-            if bad:
-                raise UserError(f"hand {name!r}: unknown keys {bad} in keypoint {item!r}")
+                raise UserError(f"{h}: every keypoint needs a 'landmark' (got {str(item)[:60]})")
+            hy.mapping(item, f"{h} keypoint {item.get('landmark')!r}", {"landmark", "site", "body", "pos", "name"})
+            kp = f"{h} keypoint {str(item['landmark'])[:40]!r}"
             keypoints.append(KeypointConfig(
-                landmark=str(item["landmark"]), site=item.get("site"), body=item.get("body"),
-                pos=_vec3(item.get("pos", (0, 0, 0)), f"keypoint {item!r} pos"), name=item.get("name"),
+                landmark=hy.text(item["landmark"], f"{kp} landmark"), site=hy.optional_text(item.get("site"), f"{kp} site"),
+                body=hy.optional_text(item.get("body"), f"{kp} body"), pos=hy.vec3(item.get("pos", (0, 0, 0)), f"{kp} pos"),
+                name=hy.optional_text(item.get("name"), f"{kp} name"),
             ))
         couplings = []
-        for item in data.get("couplings", ()) or ():
-            try:
-                couplings.append(CouplingConfig(**item))
-            except TypeError as exc:
-                raise UserError(f"hand {name!r}: bad coupling {item!r}: {exc}") from None
-        actuators = data.get("actuators")
-        root = data.get("root", {}) or {}
-        bad_root = sorted(set(root) - {"kp_linear", "kp_angular"})
-        if bad_root:
-            raise UserError(f"hand {name!r}: unknown keys in 'root': {bad_root}")
-        try:
-            actuator_config = ActuatorConfig(**actuators) if actuators is not None else None
-        except TypeError as exc:
-            raise UserError(f"hand {name!r}: bad 'actuators' {actuators!r}: {exc}") from None
+        for item in hy.items(data.get("couplings"), f"{h} 'couplings'"):
+            c = hy.mapping(item, f"{h} coupling", {"joint", "master", "multiplier", "offset", "enforce"})
+            if "joint" not in c or "master" not in c:
+                raise UserError(f"{h}: a coupling needs 'joint' and 'master' (got {str(item)[:60]})")
+            cw = f"{h} coupling of {str(c['joint'])[:40]!r}"
+            couplings.append(CouplingConfig(
+                joint=hy.text(c["joint"], f"{cw} joint"), master=hy.text(c["master"], f"{cw} master"),
+                multiplier=hy.number(c.get("multiplier", 1.0), f"{cw} multiplier"),
+                offset=hy.number(c.get("offset", 0.0), f"{cw} offset"), enforce=hy.flag(c.get("enforce", True), f"{cw} enforce"),
+            ))
+        actuators = None
+        if data.get("actuators") is not None:
+            a = hy.mapping(data["actuators"], f"{h} 'actuators'", {"kp", "dampratio", "force_limit"})
+            actuators = ActuatorConfig(
+                kp=hy.number(a.get("kp", 1.0), f"{h} actuators.kp"),
+                dampratio=hy.number(a.get("dampratio", 1.0), f"{h} actuators.dampratio"),
+                force_limit=None if a.get("force_limit") is None else hy.number(a["force_limit"], f"{h} actuators.force_limit"),
+            )
+        root = hy.mapping(data.get("root"), f"{h} 'root'", {"kp_linear", "kp_angular"})
+        dof = data.get("dof_per_finger")
+        if dof is not None:
+            dof = tuple(hy.whole_number(n, f"{h} dof_per_finger") for n in hy.items(dof, f"{h} dof_per_finger"))
         return cls(
             name=name,
-            model=resolve_model_path(str(data["model"]), source_dir),
-            base_body=str(data["base_body"]),
-            palm_body=data.get("palm_body"),
-            palm_pos=_vec3(data.get("palm_pos", (0, 0, 0)), f"hand {name!r} palm_pos"),
-            distal=_direction(frame.get("distal", "+z"), f"hand {name!r} frame.distal"),
-            thumb=_direction(frame.get("thumb", "+y"), f"hand {name!r} frame.thumb"),
-            wrist_pos=_vec3(frame.get("wrist_pos", (0, 0, 0)), f"hand {name!r} frame.wrist_pos"),
-            remove_joints=tuple(str(j) for j in data.get("remove_joints", ()) or ()),
+            model=resolve_model_path(hy.text(data["model"], f"{h} 'model'"), source_dir),
+            base_body=hy.text(data["base_body"], f"{h} 'base_body'"),
+            palm_body=hy.optional_text(data.get("palm_body"), f"{h} 'palm_body'"),
+            palm_pos=hy.vec3(data.get("palm_pos", (0, 0, 0)), f"{h} palm_pos"),
+            distal=_direction(frame.get("distal", "+z"), f"{h} frame.distal"),
+            thumb=_direction(frame.get("thumb", "+y"), f"{h} frame.thumb"),
+            wrist_pos=hy.vec3(frame.get("wrist_pos", (0, 0, 0)), f"{h} frame.wrist_pos"),
+            remove_joints=hy.names(data.get("remove_joints"), f"{h} 'remove_joints'"),
             fingers=fingers,
             keypoints=tuple(keypoints),
             couplings=tuple(couplings),
-            actuators=actuator_config,
-            armature=float(data.get("armature", 0.001)),
-            gravcomp=bool(data.get("gravcomp", True)),
-            root_kp_linear=float(root.get("kp_linear", 2000.0)),
-            root_kp_angular=float(root.get("kp_angular", 100.0)),
-            dof_per_finger=tuple(data["dof_per_finger"]) if data.get("dof_per_finger") is not None else None,
-            description=str(data.get("description", "")),
+            actuators=actuators,
+            armature=hy.number(data.get("armature", 0.001), f"{h} 'armature'"),
+            gravcomp=hy.flag(data.get("gravcomp", True), f"{h} 'gravcomp'"),
+            root_kp_linear=hy.number(root.get("kp_linear", 2000.0), f"{h} root.kp_linear"),
+            root_kp_angular=hy.number(root.get("kp_angular", 100.0), f"{h} root.kp_angular"),
+            dof_per_finger=dof,
+            description=str(data.get("description", "") or ""),
         )
 
 
@@ -298,14 +296,7 @@ def resolve_model_path(text: str, source_dir: Path | None = None) -> Path:
 def load_hand_config(yaml_path: str | Path) -> HandConfig:
     """Read and validate a hand YAML (raises ValueError naming the problem)."""
     path = Path(yaml_path)
-    if not path.is_file():
-        raise UserError(f"hand config file {str(path)!r} does not exist")
-    with path.open() as f:
-        try:
-            data = yaml.safe_load(f)
-        except yaml.YAMLError as exc:
-            raise UserError(f"hand config {str(path)!r} is not valid YAML: {exc}") from None
-    return HandConfig.from_dict(data, source_dir=path.parent)
+    return HandConfig.from_dict(load_yaml(path, "hand config"), source_dir=path.parent)
 
 
 def build_from_config(config: HandConfig, **overrides: Any) -> RobotHand:

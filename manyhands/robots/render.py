@@ -1,4 +1,4 @@
-"""Offscreen pictures of a hand on its own (``MUJOCO_GL=egl`` renders on a CPU)."""
+"""Offscreen pictures of a hand on its own (headless, the GL backend is picked by :mod:`manyhands.sim.rendering`)."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 
 from manyhands.robots.base import RobotHand
+from manyhands.sim.rendering import offscreen_renderer
 
 
 def hand_preview_spec(hand: RobotHand, width: int = 640, height: int = 480) -> mujoco.MjSpec:
@@ -45,7 +46,7 @@ def render_hand(
     camera.distance = max(1.6 * extent, 0.25)
     camera.azimuth = azimuth
     camera.elevation = elevation
-    with mujoco.Renderer(model, height=height, width=width) as renderer:
+    with offscreen_renderer(model, height, width) as renderer:
         renderer.update_scene(data, camera=camera)
         return renderer.render().copy()
 

@@ -26,6 +26,7 @@ from manyhands.sim.controllers import (
     PalmVelocityController,
     solve_pose_ik,
 )
+from manyhands.sim.rendering import check_image_size, offscreen_renderer
 from manyhands.sim.scene import OPERATOR_CAMERA, PhysicsOptions, new_scene, quat_to_mat
 
 Scale = float | tuple[float, float]
@@ -204,6 +205,7 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.reward_type = reward_type
         self.render_mode = render_mode
         self.render_width, self.render_height, self.render_camera = int(render_width), int(render_height), render_camera
+        check_image_size(self.render_width, self.render_height, "render_width/render_height")
         if render_quality not in RENDER_QUALITY:
             raise UserError(f"render_quality must be one of {sorted(RENDER_QUALITY)}, got {render_quality!r}")
         self.render_quality = render_quality
@@ -227,6 +229,9 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._add_contact_sensor(spec)
         self.spec_scene = spec
         self.model: mujoco.MjModel = spec.compile()
+        cameras = [self.model.camera(i).name for i in range(self.model.ncam)]
+        if render_mode is not None and isinstance(render_camera, str) and render_camera not in cameras:
+            raise UserError(f"render_camera must be one of {', '.join(cameras)}, got {render_camera!r}")
         self.data: mujoco.MjData = mujoco.MjData(self.model)
         self._index_robot()
         self._init_task()
@@ -613,7 +618,7 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             # The context reads the shadow map size and sample count when it is made.
             quality = self.model.vis.quality
             quality.shadowsize, quality.offsamples = RENDER_QUALITY[self.render_quality]
-            self._renderer = mujoco.Renderer(self.model, self.render_height, self.render_width)
+            self._renderer = offscreen_renderer(self.model, self.render_height, self.render_width)
         self._renderer.update_scene(self.data, camera=self.render_camera)
         return self._renderer.render()
 

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
+from typing import Any
 
-from gymnasium.envs.registration import register, registry
+from gymnasium.envs.registration import load_env_creator, register, registry
+
+from manyhands.errors import UnknownNameError, UserError
 
 RELOCATE_OBJECT_CHOICES = ("tomato_soup_can", "potted_meat_can", "mustard_bottle")
 
@@ -70,3 +74,58 @@ def register_envs() -> None:
     for entry in ENVS:
         if entry.id not in registry:
             register(id=entry.id, entry_point=entry.entry_point, max_episode_steps=entry.max_episode_steps)
+
+
+def resolve_env_id(name: str) -> str:
+    """The registered Gymnasium id ``name`` means (``manyhands/`` may be left out); unknown names are refused."""
+    register_envs()
+    if ":" not in name:  # "module:Id" would make gymnasium import a module the user named
+        for candidate in (name, f"manyhands/{name}"):
+            if candidate in registry:
+                return candidate
+    ids = ", ".join(e.id for e in ENVS)
+    raise UnknownNameError(f"unknown env {name!r}; the manyhands envs are {ids} (`manyhands envs list`)")
+
+
+def env_kwarg_names(env_id: str) -> set[str] | None:
+    """Keyword arguments the env behind ``env_id`` takes (its class and the bases it passes ``**kwargs`` to).
+
+    None where they cannot be told (a creator that takes ``**kwargs`` all the way up).
+    """
+    creator = load_env_creator(registry[env_id].entry_point)
+    classes = creator.__mro__ if inspect.isclass(creator) else (creator,)
+    names: set[str] = set()
+    for cls in classes:
+        init = cls.__init__ if inspect.isclass(cls) else cls
+        if init is object.__init__:
+            break
+        params = inspect.signature(init).parameters.values()
+        names |= {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)} - {"self"}
+        if not any(p.kind == p.VAR_KEYWORD for p in params):
+            return names
+    return None
+
+
+def check_env_kwargs(env_id: str, kwargs: dict[str, Any]) -> None:
+    """Refuse keyword arguments the env does not take, naming the ones it does."""
+    import gymnasium
+
+    known = env_kwarg_names(env_id)
+    if known is None:
+        return
+    # gymnasium.make's own arguments (max_episode_steps, ...) are not the env's.
+    unknown = sorted(set(kwargs) - known - set(inspect.signature(gymnasium.make).parameters))
+    if unknown:
+        raise UserError(f"{env_id} takes no {', '.join(map(repr, unknown))}; it takes {', '.join(sorted(known))}")
+
+
+def make_env(name: str, **kwargs: Any):
+    """``gymnasium.make`` for a name a user gave: unknown ids and keyword arguments are one-line errors."""
+    import gymnasium
+
+    env_id = resolve_env_id(name)
+    check_env_kwargs(env_id, kwargs)
+    try:
+        return gymnasium.make(env_id, **kwargs)
+    except gymnasium.error.Error as exc:
+        raise UserError(f"{env_id}: {exc}") from exc

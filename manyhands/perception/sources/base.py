@@ -27,6 +27,7 @@ from typing import ClassVar, Generic, Literal, Self, TypeVar
 
 import numpy as np
 
+from manyhands.errors import UserError
 from manyhands.perception.types import CameraFrame, LandmarkFrame
 
 T = TypeVar("T", CameraFrame, LandmarkFrame)
@@ -36,8 +37,11 @@ class SourceError(RuntimeError):
     """Base class of the errors a source raises."""
 
 
-class SourceUnavailable(SourceError):
-    """The source cannot be opened: its package is not installed or no device is connected."""
+class SourceUnavailable(SourceError, UserError):
+    """The source cannot be opened: its package is not installed or no device is connected.
+
+    Also a :class:`UserError`: the CLI says what to do in one line, no traceback.
+    """
 
 
 class SourceDisconnected(SourceError):

@@ -7,9 +7,10 @@ preview is often shown mirrored; the detector wants the sensor's own view, see
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,21 @@ def _bgr_to_rgb(bgr: np.ndarray) -> np.ndarray:
     """OpenCV's BGR frame as RGB (cvtColor: several times faster than a reversed-axis copy)."""
     cv2 = _cv2()
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if bgr.ndim == 3 and bgr.shape[2] == 3 else bgr[..., ::-1].copy()
+
+
+@contextlib.contextmanager
+def _quiet_opencv(cv2: Any) -> Iterator[None]:
+    """Silence OpenCV's own log (it prints every backend it tried) for the duration of the block."""
+    logging = getattr(getattr(cv2, "utils", None), "logging", None)
+    if logging is None or not hasattr(logging, "setLogLevel"):
+        yield
+        return
+    previous = logging.getLogLevel()
+    logging.setLogLevel(logging.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        logging.setLogLevel(previous)
 
 
 def _as_intrinsics(intrinsics: np.ndarray | None) -> np.ndarray | None:
@@ -90,7 +106,8 @@ class WebcamSource(FrameSource):
 
     def _open(self) -> None:
         cv2 = _cv2()
-        capture = (self._factory or cv2.VideoCapture)(self.index)
+        with _quiet_opencv(cv2):  # a missing camera is one line below, not a page of OpenCV warnings
+            capture = (self._factory or cv2.VideoCapture)(self.index)
         if not capture.isOpened():
             capture.release()
             raise SourceUnavailable(f"no webcam at index {self.index} (is it connected, or in use by another program?)")
