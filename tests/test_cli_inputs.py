@@ -67,7 +67,7 @@ def _hand_sequence(frames: int = 3) -> np.ndarray:
     ("args", "expected"),
     [
         (["manyhands/Nope-v0"], "unknown env 'manyhands/Nope-v0'"),
-        (["os:system"], "unknown env 'os:system'"),
+        (["os:system"], "env id 'os:system' has the module:Env form"),
         (["OpenDoor-v0", "--object", "tomato_soup_can"], "takes no 'object'"),
         (["Relocate-v0", "--object", "nope"], "object must be one of"),
         (["OpenDoor-v0", "--hand", "nope"], "unknown hand 'nope'"),

@@ -4,7 +4,7 @@
 None and take them from here) and checks every field's type and range when built,
 so a ``config.json`` edited by hand -- or brought from elsewhere -- is refused with
 one line naming the file and the field. Its env id must be a registered Gymnasium id
-(:func:`manyhands.learn.envs.check_env_id`): a ``module:Env`` id would make
+(:func:`manyhands.sim.registration.resolve_env_id`): a ``module:Env`` id would make
 ``gymnasium.make`` import that module, i.e. run code named by the run folder.
 """
 

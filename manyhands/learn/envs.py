@@ -4,7 +4,7 @@ Any registered Gymnasium id works (``manyhands/Relocate-v0``, ``AdroitHandDoor-v
 ``Pendulum-v1``...). The spec is plain data so that rollout worker processes (and
 Ray workers on other machines) build their own copy of the env.
 
-Only registered ids are accepted (:func:`check_env_id`): ``gymnasium.make`` reads an
+Only registered ids are accepted (:func:`manyhands.sim.registration.resolve_env_id`): ``gymnasium.make`` reads an
 id of the form ``module:Env`` as "import ``module``", so an id from a run's
 ``config.json`` could otherwise run any installed module's code.
 
@@ -21,7 +21,6 @@ reward, which restores the original reward exactly, and echoes the correction in
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,6 +29,7 @@ import numpy as np
 
 import manyhands  # noqa: F401  (registers the manyhands ids in this process, worker processes included)
 from manyhands.errors import UserError
+from manyhands.sim.registration import resolve_env_id
 
 # Adroit v1 ids with the sign bug -> (site of the palm, how to find the other point).
 _ADROIT_SIGN_BUG: dict[str, str] = {
@@ -71,25 +71,6 @@ class AdroitDAPGRewardSign(gymnasium.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def check_env_id(env_id: object) -> str:
-    """``env_id`` if it is a registered Gymnasium id without ``:``; UserError otherwise."""
-    if not isinstance(env_id, str) or not env_id:
-        raise UserError(f"env id must be a non-empty string, got {env_id!r}")
-    if ":" in env_id:
-        # gymnasium.make("pkg.mod:Env") imports pkg.mod: refused before gymnasium sees it.
-        raise UserError(f"env id {env_id!r} has the module:Env form, which would import the module; "
-                        "only registered Gymnasium ids are accepted")
-    if env_id.startswith("Adroit"):
-        import gymnasium_robotics
-
-        gymnasium.register_envs(gymnasium_robotics)
-    if env_id not in gymnasium.registry:
-        close = difflib.get_close_matches(env_id, list(gymnasium.registry), n=3)
-        hint = f" (did you mean {', '.join(close)}?)" if close else " (`manyhands envs list` shows manyhands' ids)"
-        raise UserError(f"unknown env id {env_id!r}: not a registered Gymnasium id{hint}")
-    return env_id
-
-
 @dataclass
 class EnvSpec:
     """Everything needed to rebuild the training env in any process."""
@@ -104,7 +85,7 @@ class EnvSpec:
     """wrap the gymnasium-robotics Adroit v1 envs with :class:`AdroitDAPGRewardSign`"""
 
     def __post_init__(self) -> None:
-        check_env_id(self.env_id)
+        resolve_env_id(self.env_id)
         if not isinstance(self.kwargs, dict) or not all(isinstance(k, str) for k in self.kwargs):
             raise UserError(f"env kwargs must be an object with string keys, got {self.kwargs!r}")
         if "id" in self.kwargs or "max_episode_steps" in self.kwargs:
@@ -117,18 +98,18 @@ class EnvSpec:
 
     def make(self) -> gymnasium.Env:
         """Build the env (with the reward-sign fix where it applies)."""
-        check_env_id(self.env_id)  # again: a spec's fields may have been changed since it was built
+        env_id = resolve_env_id(self.env_id)  # again: a spec's fields may have been changed since it was built
         kwargs = dict(self.kwargs)
         if self.max_episode_steps is not None:
             kwargs["max_episode_steps"] = self.max_episode_steps
         try:
-            env = gymnasium.make(self.env_id, **kwargs)
+            env = gymnasium.make(env_id, **kwargs)
         except TypeError as exc:
             # An unknown keyword is the user's input; any other TypeError is a bug and keeps its traceback.
             if "unexpected keyword argument" not in str(exc):
                 raise
-            raise UserError(f"{self.env_id}: {' '.join(str(exc).split())}") from None
-        task = _ADROIT_SIGN_BUG.get(self.env_id)
+            raise UserError(f"{env_id}: {' '.join(str(exc).split())}") from None
+        task = _ADROIT_SIGN_BUG.get(env_id)
         if task is not None and self.fix_adroit_reward:
             env = AdroitDAPGRewardSign(env, task)
         return env

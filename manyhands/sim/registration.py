@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import inspect
 from dataclasses import dataclass, field
 from typing import Any
@@ -76,15 +77,31 @@ def register_envs() -> None:
             register(id=entry.id, entry_point=entry.entry_point, max_episode_steps=entry.max_episode_steps)
 
 
-def resolve_env_id(name: str) -> str:
-    """The registered Gymnasium id ``name`` means (``manyhands/`` may be left out); unknown names are refused."""
+def resolve_env_id(name: object) -> str:
+    """The registered Gymnasium id ``name`` means (``manyhands/`` may be left out); anything else is refused.
+
+    This is the one check of an env id from a user or a file: ``gymnasium.make``
+    reads ``module:Env`` as "import ``module``", so such ids never reach it.
+    """
+    if not isinstance(name, str) or not name:
+        raise UserError(f"env id must be a non-empty string, got {name!r}")
+    if ":" in name:
+        raise UserError(f"env id {name!r} has the module:Env form, which would import the module; "
+                        "only registered Gymnasium ids are accepted")
     register_envs()
-    if ":" not in name:  # "module:Id" would make gymnasium import a module the user named
-        for candidate in (name, f"manyhands/{name}"):
-            if candidate in registry:
-                return candidate
+    if name.startswith("Adroit"):  # gymnasium-robotics registers its ids only when asked
+        import gymnasium
+        import gymnasium_robotics
+
+        gymnasium.register_envs(gymnasium_robotics)
+    for candidate in (name, f"manyhands/{name}"):
+        if candidate in registry:
+            return candidate
+    close = difflib.get_close_matches(name, list(registry), n=3)
+    hint = f"did you mean {', '.join(close)}? " if close else ""
     ids = ", ".join(e.id for e in ENVS)
-    raise UnknownNameError(f"unknown env {name!r}; the manyhands envs are {ids} (`manyhands envs list`)")
+    raise UnknownNameError(f"unknown env {name!r}: not a registered Gymnasium id; {hint}"
+                           f"the manyhands envs are {ids} (`manyhands envs list`)")
 
 
 def env_kwarg_names(env_id: str) -> set[str] | None:
