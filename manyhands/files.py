@@ -30,12 +30,37 @@ def fsync_path(path: Path) -> None:
         os.close(fd)
 
 
-def replace_durably(tmp: Path, final: Path) -> Path:
-    """fsync ``tmp``, rename it to ``final`` (atomic on one file system), fsync the folder."""
+def replace_durably(tmp: Path, final: Path, overwrite: bool = True) -> Path:
+    """fsync ``tmp``, rename it to ``final`` (atomic on one file system), fsync the folder.
+
+    ``overwrite=False`` never replaces an existing ``final`` (FileExistsError; ``tmp`` stays).
+    """
     fsync_path(tmp)
-    os.replace(tmp, final)
+    if overwrite:
+        os.replace(tmp, final)
+    else:
+        _rename_no_replace(Path(tmp), Path(final))
     fsync_path(final.parent)
     return final
+
+
+def _rename_no_replace(tmp: Path, final: Path) -> None:
+    """Rename ``tmp`` to ``final`` unless ``final`` exists, with no window for a race."""
+    # os.replace (rename(2)) silently replaces; a hard link claims the name atomically or fails.
+    try:
+        os.link(tmp, final)
+    except FileExistsError:
+        raise FileExistsError(f"{final} exists; it is never replaced") from None
+    except OSError:
+        # No hard links on this file system (FAT, some network mounts): claim the name with an
+        # exclusive create, then replace that (our own, empty) placeholder.
+        try:
+            os.close(os.open(final, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644))
+        except FileExistsError:
+            raise FileExistsError(f"{final} exists; it is never replaced") from None
+        os.replace(tmp, final)
+        return
+    os.unlink(tmp)
 
 
 @contextlib.contextmanager
@@ -57,7 +82,7 @@ def atomic_output(path: str | Path, overwrite: bool = True) -> Iterator[Path]:
         yield tmp
         if not tmp.is_file() or tmp.stat().st_size == 0:
             raise UserError(f"{final}: nothing was written")
-        replace_durably(tmp, final)
+        replace_durably(tmp, final, overwrite=overwrite)
     finally:
         tmp.unlink(missing_ok=True)
 

@@ -131,9 +131,16 @@ def test_interrupted_episode_leaves_only_the_partial_file(tmp_path: Path) -> Non
         read_episode(partial)
     salvaged = read_episode(partial, allow_partial=True)
     assert not salvaged.complete and len(salvaged) == 70
-    # Recording the episode again replaces the dead partial file.
-    _write_episode(path, n=3)
-    assert read_episode(path).n_steps == 3 and not partial.exists()
+    # The dead partial file is the only copy of its steps: recording the episode again is refused...
+    with pytest.raises(FileExistsError, match="unfinished"):
+        EpisodeWriter(path, _metadata())
+    assert read_episode(partial, allow_partial=True).n_steps == 70
+    # ... unless the caller means it.
+    writer = EpisodeWriter(path, _metadata(), overwrite=True)
+    writer.append(_step(0, model, data, spec))
+    writer.close(success=True)
+    assert read_episode(path).n_steps == 1 and not partial.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ep.h5"]  # the step log is gone too
 
 
 def test_discard_removes_the_partial_file(tmp_path: Path) -> None:
@@ -331,19 +338,63 @@ def test_a_full_buffer_is_written_one_dataset_per_append(tmp_path: Path) -> None
 
 
 def test_a_partial_file_cut_mid_write_reads_as_its_complete_rows(tmp_path: Path) -> None:
-    """A crash between two datasets' writes: the salvaged episode keeps only the rows every field has."""
+    """A crash in the middle of a step-log write: the salvaged episode keeps the whole rows before it."""
+    from manyhands.data.steplog import log_path
+
     model, data, spec = _state_setup()
     path = tmp_path / "ep.h5"
-    writer = EpisodeWriter(path, _metadata(), chunk=8)
-    for t in range(11):  # rows 1-8 are queued at the 8th; the 9th-11th write three fields
-        writer.append(_step(t, model, data, spec))
-    writer._file.close()  # the process dies: no flush
-    salvaged = read_episode(tmp_path / "ep.partial.h5", allow_partial=True)
-    assert len(salvaged) == 0 and all(len(v) == 0 for v in salvaged.steps.values())
-    writer = EpisodeWriter(path, _metadata(), overwrite=True, chunk=8)
-    for t in range(11):
-        writer.append(_step(t, model, data, spec))
-    writer.flush()  # what the live loop does when the camera goes away
-    writer._file.close()
-    salvaged = read_episode(tmp_path / "ep.partial.h5", allow_partial=True)
+    partial = tmp_path / "ep.partial.h5"
+    writer = EpisodeWriter(path, _metadata())
+    assert read_episode(partial, allow_partial=True).n_steps == 0  # the header alone already opens
+    steps = [_step(t, model, data, spec) for t in range(11)]
+    for step in steps:
+        writer.append(step)
+    writer.flush()
+    log = log_path(partial)
+    with log.open("ab") as f:  # the next write torn by the kill: half a record
+        f.write(b"\x01" * 100)
+    salvaged = read_episode(partial, allow_partial=True)
     assert len(salvaged) == 11 and all(len(v) == 11 for v in salvaged.steps.values())
+    np.testing.assert_array_equal(salvaged["state"], np.stack([s["state"] for s in steps]))
+    assert salvaged.metadata.seed == 7 and not salvaged.complete
+
+
+def test_the_final_rename_never_replaces_a_file(tmp_path: Path) -> None:
+    """A file that appeared under the final name while recording is kept; the recording stays partial."""
+    model, data, spec = _state_setup()
+    path = tmp_path / "ep.h5"
+    writer = EpisodeWriter(path, _metadata())
+    writer.append(_step(0, model, data, spec))
+    path.write_bytes(b"someone else's demo")
+    with pytest.raises(FileExistsError, match="never replaced"):
+        writer.close(success=True)
+    assert path.read_bytes() == b"someone else's demo"
+    assert read_episode(tmp_path / "ep.partial.h5").n_steps == 1  # complete, under its partial name
+
+
+def test_episodes_continue_the_folder_numbering(tmp_path: Path) -> None:
+    from manyhands.data.recording import episode_file_name, new_episode_writer, next_episode_number
+
+    model, data, spec = _state_setup()
+    assert next_episode_number(tmp_path) == 0
+    (tmp_path / "episode_0003_seed9.partial.h5").write_bytes(b"a crashed run's")  # counts: never reused
+    (tmp_path / "notes_0007.h5").write_bytes(b"")  # not an episode name
+    assert next_episode_number(tmp_path) == 4
+    first = new_episode_writer(tmp_path, 0, _metadata())
+    second = new_episode_writer(tmp_path, 0, _metadata())  # open at the same time: the next number
+    for writer in (first, second):
+        writer.append(_step(0, model, data, spec))
+    assert first.close(True).name == episode_file_name(4, 0) == "episode_0004_seed0.h5"
+    assert second.close(True).name == "episode_0005_seed0.h5"
+    assert (tmp_path / "episode_0003_seed9.partial.h5").read_bytes() == b"a crashed run's"
+
+
+def test_a_text_file_is_one_clear_error(tmp_path: Path) -> None:
+    from manyhands.data.recording import episode_header
+    from manyhands.errors import UserError
+
+    text = tmp_path / "x.h5"
+    text.write_text("hello\n")
+    for read in (read_episode, episode_header):
+        with pytest.raises(UserError, match="x.h5"):
+            read(text)

@@ -123,3 +123,102 @@ def test_specified_hand_teleop_by_online_retargeting(tmp_path, hand):
     flexed = [raw.data.qpos[raw.model.jnt_qposadr[raw.model.joint(j).id]] for j in raw.hand.finger_joints[1]]
     assert max(flexed) > 0.2
     assert read_episode(result.path).metadata.env_kwargs["hand"] == hand
+
+
+def test_two_operator_runs_into_one_folder_keep_every_episode(tmp_path, capsys):
+    """A second run continues the numbering; the summaries tell the runs' episodes apart."""
+    from manyhands.cli.main import main
+
+    out = tmp_path / "demos"
+    args = ["operator", "--task", "door", "--episodes", "1", "--no-noise", "--out", str(out), "--json"]
+    assert main([*args, "--seed", "0"]) == 0
+    first = json.loads(capsys.readouterr().out)
+    episode = out / first["episodes_this_run"][0]
+    original = episode.read_bytes()
+    assert main([*args, "--seed", "0"]) == 0  # the same seed: the same name before the fix
+    second = json.loads(capsys.readouterr().out)
+    assert first["episodes_this_run"] == ["episode_0000_seed0.h5"] and first["episodes_before"] == []
+    assert second["episodes_this_run"] == ["episode_0001_seed0.h5"]
+    assert second["episodes_before"] == ["episode_0000_seed0.h5"] and second["episodes"] == 1
+    assert episode.read_bytes() == original  # the first demo is untouched
+    assert first["run"] != second["run"]
+    # Per-run files: the first run's under their plain names, the second's tagged with its id.
+    assert first["files"]["calibration"] == "calibration.json"
+    assert second["files"]["calibration"] == f"calibration_{second['run']}.json"
+    assert second["files"]["summary"] == f"summary_{second['run']}.json"
+    for run in (first, second):
+        record = json.loads((out / f"run_{run['run']}.json").read_text())
+        assert [e["file"] for e in record["episodes"]] == run["episodes_this_run"]
+        assert all((out / name).is_file() for name in record["files"].values())
+    assert read_episode(out / "episode_0001_seed0.h5").metadata.extra["run"] == second["run"]
+
+    assert main(["study", "summarize", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["episodes"] == 2
+    assert {run: group["files"] for run, group in summary["runs"].items()} == {
+        first["run"]: ["episode_0000_seed0.h5"], second["run"]: ["episode_0001_seed0.h5"]}
+
+
+def test_recording_commands_refuse_bad_input_in_one_line(tmp_path, capsys):
+    from manyhands.cli.main import main
+
+    a_file = tmp_path / "notes.txt"
+    a_file.write_text("not a folder")
+    for command in (["operator", "--task", "door"], ["teleop", "--source", "operator", "--task", "door",
+                                                     "--headless"]):
+        assert main([*command, "--out", str(a_file)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "existing file" in err and "Traceback" not in err
+        assert a_file.read_text() == "not a folder"
+        for episodes in ("0", "-2"):  # refused before calibration runs, no folder left behind
+            assert main([*command, "--episodes", episodes, "--out", str(tmp_path / "new")]) == 2
+            assert "--episodes must be at least 1" in capsys.readouterr().err
+            assert not (tmp_path / "new").exists()
+
+
+def test_summarize_skips_partial_and_corrupt_files_and_refuses_a_negative_overhead(tmp_path, capsys):
+    from manyhands.cli.main import main
+
+    session, _ = _session(tmp_path)
+    result = session.run_episode(seed=0)
+    # A run killed mid-episode (its partial file and step log), and a text file named like an episode.
+    with pytest.raises(KeyboardInterrupt):
+        session.run_episode(seed=1, on_frame=lambda steps, horizon: _interrupt(steps))
+    (tmp_path / "episode_0099_seed0.h5").write_text("not an episode")
+    partial = next(tmp_path.glob("*.partial.h5"))
+    assert read_episode(partial, allow_partial=True).n_steps >= 20
+    summary = summarize(tmp_path)
+    assert summary["episodes"] == 1 and summary["per_episode"][0]["file"] == result.path.name
+    skipped = {s["path"]: s["reason"] for s in summary["skipped"]}
+    assert set(skipped) == {str(partial), str(tmp_path / "episode_0099_seed0.h5")}
+    assert "unfinished" in skipped[str(partial)] and "not a readable" in skipped[str(tmp_path / "episode_0099_seed0.h5")]
+    assert main(["study", "summarize", str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    assert f"skipped: {partial}" in text and "episode_0099_seed0.h5" in text
+    for overhead in ("-100", "nan"):
+        assert main(["study", "summarize", str(tmp_path), "--overhead", overhead]) == 2
+        assert "--overhead" in capsys.readouterr().err
+    assert main(["study", "summarize", str(result.path)]) == 2  # a file, not a folder
+    assert "not a folder" in capsys.readouterr().err
+
+
+def _interrupt(steps: int) -> None:
+    if steps >= 30:
+        raise KeyboardInterrupt  # Ctrl-C mid-episode
+
+
+def test_replay_refuses_absurd_sizes_and_writes_nothing(tmp_path, capsys):
+    from manyhands.cli.main import main
+
+    session, _ = _session(tmp_path / "demos")
+    result = session.run_episode(seed=1)
+    out = tmp_path / "videos" / "replay.mp4"
+    for flag, value in (("--width", "0"), ("--height", "100000"), ("--width", "-5")):
+        assert main(["replay", str(result.path), "--out", str(out), flag, value]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and flag in err
+    text = tmp_path / "demos" / "text.h5"
+    text.write_text("hello")
+    assert main(["replay", str(text), "--out", str(out)]) == 2
+    assert "text.h5" in capsys.readouterr().err
+    assert not (tmp_path / "videos").exists()

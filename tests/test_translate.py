@@ -263,9 +263,12 @@ def test_corrupt_episode_fails_alone_and_the_cli_reports(recorded, tmp_path, cap
     demos.mkdir()
     shutil.copy(recorded, demos / "episode_0000.h5")
     (demos / "episode_0001.h5").write_bytes(b"this is not an HDF5 file" * 10)
+    shutil.copy(recorded, demos / "episode_0002_seed0.partial.h5")  # a run killed mid-episode
     report = translate_folder(demos, ["allegro"], None, workers=1, progress=False)
-    assert len(report.failures) == 1 and report.failures[0].source_episode.endswith("episode_0001.h5")
-    assert "episode_0001.h5" in report.failures[0].error and "ValueError" in report.failures[0].error
+    # The corrupt file is skipped once (not once per hand) with read_episode's reason; the rest goes on.
+    assert report.failures == [] and [u["path"] for u in report.unreadable] == [str(demos / "episode_0001.h5")]
+    assert "episode_0001.h5" in report.unreadable[0]["reason"] and "not a readable" in report.unreadable[0]["reason"]
+    assert [p["path"] for p in report.partial] == [str(demos / "episode_0002_seed0.partial.h5")]
     assert [d.source_episode for d in report.demos] == [str(demos / "episode_0000.h5")]
 
     out = tmp_path / "out"
@@ -273,10 +276,15 @@ def test_corrupt_episode_fails_alone_and_the_cli_reports(recorded, tmp_path, cap
                  "--keep-failed"]) == 0
     summary = json.loads(capsys.readouterr().out)
     row = summary["hands"]["allegro"]
-    assert row["demos"] == 1 and row["translated"] == 1 and row["failures"] == 1
+    assert row["demos"] == 1 and row["translated"] == 1 and row["failures"] == 0
     for key in ("mean_keypoint_error_mm", "max_keypoint_error_mm", "replay_success_rate", "seconds"):
         assert row[key] is not None
+    assert [s["path"] for s in summary["skipped_unreadable"]] == [str(demos / "episode_0001.h5")]
+    assert [s["path"] for s in summary["skipped_partial"]] == [str(demos / "episode_0002_seed0.partial.h5")]
     assert summary["datasets"] and (out / "report.json").exists()
+    # The dataset was moved into place whole; no staging folder or temporary report is left.
+    assert all((out / "minari" / name / "data").is_dir() for name in summary["datasets"].values())
+    assert sorted(p.name for p in out.iterdir()) == ["minari", "report.json"]
     assert main(["translate", str(demos), "--hands", "nohand", "--out", str(out)]) == 2
     # A hand's retarget config from YAML replaces its default (here: a scale no hand would want).
     yaml_path = tmp_path / "allegro.yaml"
@@ -288,3 +296,37 @@ def test_corrupt_episode_fails_alone_and_the_cli_reports(recorded, tmp_path, cap
     assert scaled["mean_keypoint_error_mm"] > row["mean_keypoint_error_mm"] + 5.0
     yaml_path.write_text("hand: svh\n")
     assert main([*args, "--retarget-config", str(yaml_path)]) == 2  # a config for a hand not translated
+
+
+def test_translate_with_nothing_to_translate_fails_in_one_line(tmp_path, capsys):
+    """An empty folder, or one of corrupt and unfinished files only: exit 2, nothing written."""
+    from manyhands.cli.main import main
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "episode_0000_seed0.h5").write_text("a text file, not an episode")
+    (bad / "episode_0001_seed0.partial.h5").write_bytes(b"")
+    for demos, expected in ((empty, "no episodes to translate"), (bad, "1 unreadable")):
+        out = tmp_path / f"out_{demos.name}"
+        assert main(["translate", str(demos), "--hands", "allegro", "--out", str(out), "--json"]) == 2
+        captured = capsys.readouterr()
+        assert captured.out == "" and captured.err.count("\n") == 1 and expected in captured.err
+        assert not out.exists()
+    assert "1 unfinished" in main_err(["translate", str(bad), "--hands", "allegro", "--out", str(tmp_path / "o")],
+                                      capsys)
+    text = tmp_path / "demo.h5"
+    text.write_text("x")
+    assert "is a file" in main_err(["translate", str(text), "--hands", "allegro", "--out", str(tmp_path / "o")],
+                                   capsys)
+
+
+def main_err(argv, capsys) -> str:
+    """Run the CLI, expect exit 2, return its one stderr line."""
+    from manyhands.cli.main import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    return err

@@ -1,15 +1,27 @@
-"""``manyhands teleop | operator | replay | study``: collect, replay and summarize demonstrations."""
+"""``manyhands teleop | operator | replay | study``: collect, replay and summarize demonstrations.
+
+Recording commands never replace a file in ``--out``: episodes continue the
+folder's numbering, and each run writes ``run_<id>.json`` (its episodes and
+files) with its calibration, video and summary under their plain names when free,
+``NAME_<id>.EXT`` otherwise (see :mod:`manyhands.data.runs`).
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
+import sys
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from manyhands.errors import UserError
+from manyhands.files import atomic_output, removed_if_left_empty
 
 TASKS = ("relocate", "flip", "door")
+VIDEO_SIZE = (16, 4096)  # pixels: smaller is no picture, larger no renderer's buffer
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -18,9 +30,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--source", required=True,
                    help="webcam[:N] | video:PATH | record3d | realsense | keypoints:PATH | operator")
     _task_args(p)
-    p.add_argument("--out", type=Path, required=True, help="folder for the episode files (and view.mp4)")
+    p.add_argument("--out", type=Path, required=True,
+                   help="folder for the episode files (and view.mp4); episodes already there are kept")
     p.add_argument("--headless", action="store_true", help="no window: write the operator view to OUT/view.mp4")
-    p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--episodes", type=int, default=1, help="episodes to record (at least 1)")
     p.add_argument("--seed", type=int, default=0, help="first scene seed (and the scripted operator's)")
     p.add_argument("--hand-model", type=Path, help="a MediaPipe hand_landmarker.task (default: the cached one)")
     p.add_argument("--motion-scale", type=float, default=1.0)
@@ -30,9 +43,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     p = subparsers.add_parser("operator", help="the scripted operator collects demos through the teleop pipeline")
     _task_args(p)
-    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--episodes", type=int, default=10, help="episodes to record (at least 1)")
     p.add_argument("--seed", type=int, default=0, help="operator shape and first scene seed")
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True, help="folder for the episodes; episodes already there are kept")
     p.add_argument("--video", action="store_true", help="also write the operator view of the first episode")
     p.add_argument("--no-noise", action="store_true", help="a perfect detector (no noise or dropouts)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -42,15 +55,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("file", type=Path)
     p.add_argument("--out", type=Path, required=True, help="an .mp4 file")
     p.add_argument("--camera", default="operator")
-    p.add_argument("--width", type=int, default=480)
-    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--width", type=int, default=480, help=f"pixels, {VIDEO_SIZE[0]}..{VIDEO_SIZE[1]}")
+    p.add_argument("--height", type=int, default=480, help=f"pixels, {VIDEO_SIZE[0]}..{VIDEO_SIZE[1]}")
     p.set_defaults(func=_replay)
 
     p = subparsers.add_parser("study", help="operator-study metrics of recorded episodes")
     sub = p.add_subparsers(dest="study_command", required=True)
     q = sub.add_parser("summarize", help="stage success, completion times and demos per hour of a folder")
     q.add_argument("dir", type=Path)
-    q.add_argument("--overhead", type=float, default=0.0, help="seconds of reset/setup per episode")
+    q.add_argument("--overhead", type=float, default=0.0, help="seconds (>= 0) of reset/setup per episode")
     q.add_argument("--json", action="store_true")
     q.set_defaults(func=_summarize)
 
@@ -77,7 +90,8 @@ def _make_env(task: str, object_name: str | None, shape, render: bool, hand: str
     return env, env_id, kwargs
 
 
-def _calibrated_session(args: argparse.Namespace, source, detector=None, sink=None, config=None, render=True):
+def _calibrated_session(args: argparse.Namespace, source, run, detector=None, sink=None, config=None,
+                        render=True):
     """Calibrate, then a session in a scene holding the robot hand built from the calibrated shape.
 
     The scene needs a hand before anyone is calibrated, so calibration runs in a
@@ -93,35 +107,67 @@ def _calibrated_session(args: argparse.Namespace, source, detector=None, sink=No
     env.close()
     env, env_id, kwargs = _make_env(args.task, args.object, calibration.shape, render=render, hand=args.hand)
     session = TeleopSession(env, source, detector=detector, out_dir=args.out, sink=sink, config=config,
-                            calibration=calibration, env_id=env_id, env_kwargs=kwargs)
-    calibration.save(args.out / "calibration.json")
+                            calibration=calibration, env_id=env_id, env_kwargs=kwargs, run=run)
+    run.write_file("calibration", "calibration.json", calibration.save)
     return session
 
 
-def _operator(args: argparse.Namespace) -> int:
+def _check_episodes(episodes: int) -> None:
+    if episodes < 1:
+        raise UserError(f"--episodes must be at least 1, got {episodes}")
+
+
+@contextlib.contextmanager
+def _episode_bar(k: int, n: int, seed: int, enabled: bool) -> Iterator[Callable[[int, int], None]]:
+    """A progress bar (stderr) over one episode's control steps; yields the session's ``on_frame``."""
     from tqdm import tqdm
 
+    with tqdm(desc=f"episode {k + 1}/{n} seed {seed}", unit="step", file=sys.stderr,
+              disable=None if enabled else True) as bar:
+
+        def on_frame(steps: int, horizon: int) -> None:
+            bar.total = horizon
+            bar.update(steps - bar.n)
+
+        yield on_frame
+
+
+def _operator(args: argparse.Namespace) -> int:
+    _check_episodes(args.episodes)
+    with removed_if_left_empty(args.out):
+        return _record_operator(args)
+
+
+def _record_operator(args: argparse.Namespace) -> int:
+    from manyhands.data.recording import list_episodes
+    from manyhands.data.runs import RunRecord
     from manyhands.hand.shape import HandShape
     from manyhands.perception.synthetic import DetectorNoise
     from manyhands.teleop.operator import OperatorConfig, ScriptedOperator
     from manyhands.teleop.study import summarize
     from manyhands.teleop.view import VideoSink
 
+    before = [p.name for p in list_episodes(args.out)]
+    run = RunRecord(args.out, command="operator")
     shape = HandShape.random(args.seed)  # the synthetic operator's own hand
     config = OperatorConfig(noise=DetectorNoise.none() if args.no_noise else DetectorNoise())
     operator = ScriptedOperator(args.task, shape, seed=args.seed, config=config)
-    args.out.mkdir(parents=True, exist_ok=True)
-    sink = VideoSink(args.out / "operator_view.mp4") if args.video else None
+    sink = None
+    if args.video:
+        video = run.per_run_path("operator_view.mp4")
+        sink = VideoSink(video)
+        run.add_file("video", video)
     start = time.perf_counter()
-    session = _calibrated_session(args, operator, sink=sink, render=args.video)
-    for k in tqdm(range(args.episodes), desc=f"{args.task} demos", disable=None):
-        session.run_episode(seed=args.seed + k)
+    session = _calibrated_session(args, operator, run, sink=sink, render=args.video)
+    for k in range(args.episodes):
+        with _episode_bar(k, args.episodes, args.seed + k, enabled=not args.json) as on_frame:
+            session.run_episode(seed=args.seed + k, on_frame=on_frame)
         if k == 0 and sink is not None:
             sink.close()
             session.sink = None
     wall = time.perf_counter() - start
     session.close()
-    summary = summarize(args.out)
+    summary = summarize(args.out, run=run.run_id)
     summary.update({
         "task": args.task, "env_id": session.env_id, "env_kwargs": session.env_kwargs, "hand": args.hand,
         "wall_seconds": wall,
@@ -129,24 +175,42 @@ def _operator(args: argparse.Namespace) -> int:
         "calibration_seconds": session.calibration.frames / operator.fps,
         "calibrated_hand_length_mm": 1000 * session.calibration.shape.rest_skeleton().hand_length,
         "operator_hand_length_mm": 1000 * shape.rest_skeleton().hand_length,
+        "run_file": str(run.path),
+        "files": dict(run.files),
     })
+    summary["episodes_before"] = before  # in the folder when the run began: kept, not counted here
     summary.pop("per_episode")
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    text = json.dumps(summary, indent=2)
+    summary_path = run.write_file("summary", "summary.json", lambda tmp: tmp.write_text(text))
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(json.dumps({**summary, "files": dict(run.files)}, indent=2))
     else:
         print(f"{summary['successes']}/{summary['episodes']} successful ({100 * summary['success_rate']:.0f} %), "
               f"{summary['demos_per_hour']:.0f} demos per hour of operator time")
+        if summary["episodes_before"]:
+            print(f"({len(summary['episodes_before'])} earlier episodes in {args.out} kept, not counted)")
+        for skipped in summary["skipped"]:
+            print(f"skipped: {skipped['path']}: {skipped['reason']}")
+        print(f"run {run.run_id}: {run.path}, summary {summary_path}")
     return 0
 
 
 def _teleop(args: argparse.Namespace) -> int:
+    _check_episodes(args.episodes)
+    with removed_if_left_empty(args.out):
+        return _record_teleop(args)
+
+
+def _record_teleop(args: argparse.Namespace) -> int:
+    from manyhands.data.recording import list_episodes
+    from manyhands.data.runs import RunRecord
     from manyhands.hand.shape import HandShape
     from manyhands.perception.sources import open_source
     from manyhands.teleop.session import SessionConfig
     from manyhands.teleop.view import OperatorWindow, VideoSink
 
-    args.out.mkdir(parents=True, exist_ok=True)
+    before = [p.name for p in list_episodes(args.out)]
+    run = RunRecord(args.out, command="teleop")
     if args.source == "operator":
         from manyhands.teleop.operator import ScriptedOperator
 
@@ -159,63 +223,93 @@ def _teleop(args: argparse.Namespace) -> int:
         source = open_source(args.source)
         detector = None if source.kind == "landmarks" else make_detector(resolve_hand_model(args.hand_model),
                                                                          args.operator_hand)
-    sink = VideoSink(args.out / "view.mp4") if args.headless else OperatorWindow()
+    if args.headless:
+        video = run.per_run_path("view.mp4")
+        sink = VideoSink(video)
+        run.add_file("video", video)
+    else:
+        sink = OperatorWindow()
     config = SessionConfig(auto_start=args.headless, motion_scale=args.motion_scale)
-    session = _calibrated_session(args, source, detector, sink, config)
+    session = _calibrated_session(args, source, run, detector, sink, config)
     results = []
     for k in range(args.episodes):
         if not args.headless and session.wait_for_start() == "quit":
             break
         results.append(session.run_episode(seed=args.seed + k).to_dict())
     session.close()
-    print(json.dumps({"episodes": len(results), "successes": sum(r["success"] for r in results),
-                      "results": results}, indent=2))
+    print(json.dumps({"run": run.run_id, "run_file": str(run.path), "files": dict(run.files),
+                      "episodes": len(results), "successes": sum(r["success"] for r in results),
+                      "episodes_this_run": [Path(r["path"]).name for r in results if r["path"]],
+                      "episodes_before": before, "results": results}, indent=2))
     return 0
 
 
 def _replay(args: argparse.Namespace) -> int:
+    from manyhands.data.recording import read_episode
+
+    for name in ("width", "height"):
+        value = getattr(args, name)
+        if not VIDEO_SIZE[0] <= value <= VIDEO_SIZE[1]:
+            raise UserError(f"--{name} must be {VIDEO_SIZE[0]}..{VIDEO_SIZE[1]} pixels, got {value}")
+    if args.out.is_dir():
+        raise UserError(f"--out {args.out} is a folder; give an .mp4 file name")
+    episode = read_episode(args.file)
+    with removed_if_left_empty(args.out.parent):
+        frames = _render_replay(episode, args)
+    print(json.dumps({"file": str(args.file), "frames": frames, "video": str(args.out),
+                      "success": episode.success}))
+    return 0
+
+
+def _render_replay(episode, args: argparse.Namespace) -> int:
+    """Render every stored state of ``episode`` into ``args.out`` (complete or not at all); returns the frames."""
     import gymnasium as gym
     import imageio.v2 as imageio
     import mujoco
     import numpy as np
 
     import manyhands  # noqa: F401
-    from manyhands.data.recording import read_episode
     from manyhands.hand.shape import HandShape
 
-    episode = read_episode(args.file)
     meta = episode.metadata
     kwargs = dict(meta.env_kwargs)
     if meta.betas is not None and kwargs.get("hand", "customized") == "customized":
         kwargs.update(hand="customized", hand_kwargs={"shape": HandShape(meta.betas)})
     env = gym.make(meta.task, **kwargs, render_mode="rgb_array", render_camera=args.camera,
                    render_width=args.width, render_height=args.height)
-    raw = env.unwrapped
-    env.reset(seed=meta.seed if meta.seed is not None and meta.seed >= 0 else None)
-    states = episode["state"]
-    if states.shape[1] != mujoco.mj_stateSize(raw.model, meta.state_spec):
-        raise UserError(f"{args.file}: its states do not fit the rebuilt scene ({meta.task})")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fps = max(1, round(1.0 / meta.timestep)) if meta.timestep else 40
-    with imageio.get_writer(str(args.out), fps=fps, macro_block_size=1) as writer:
-        for state in states:
-            mujoco.mj_setState(raw.model, raw.data, np.ascontiguousarray(state), meta.state_spec)
-            mujoco.mj_forward(raw.model, raw.data)
-            writer.append_data(raw.render())
-    env.close()
-    print(json.dumps({"file": str(args.file), "frames": len(states), "video": str(args.out),
-                      "success": episode.success}))
-    return 0
+    try:
+        raw = env.unwrapped
+        env.reset(seed=meta.seed if meta.seed is not None and meta.seed >= 0 else None)
+        states = episode["state"]
+        if states.shape[1] != mujoco.mj_stateSize(raw.model, meta.state_spec):
+            raise UserError(f"{args.file}: its states do not fit the rebuilt scene ({meta.task})")
+        fps = max(1, round(1.0 / meta.timestep)) if meta.timestep else 40
+        with atomic_output(args.out) as tmp, imageio.get_writer(str(tmp), fps=fps, macro_block_size=1) as writer:
+            for state in states:
+                mujoco.mj_setState(raw.model, raw.data, np.ascontiguousarray(state), meta.state_spec)
+                mujoco.mj_forward(raw.model, raw.data)
+                writer.append_data(raw.render())
+    finally:
+        env.close()
+    return len(states)
 
 
 def _summarize(args: argparse.Namespace) -> int:
     from manyhands.teleop.study import summarize
 
+    if not math.isfinite(args.overhead) or args.overhead < 0:
+        raise UserError(f"--overhead must be a number of seconds >= 0, got {args.overhead}")
     summary = summarize(args.dir, overhead_seconds=args.overhead)
     if args.json:
         print(json.dumps(summary, indent=2))
-    else:
-        for key, value in summary.items():
-            if key != "per_episode":
-                print(f"{key}: {value}")
+        return 0
+    for key, value in summary.items():
+        if key not in ("per_episode", "runs", "skipped"):
+            print(f"{key}: {value}")
+    for run_id, group in summary["runs"].items():
+        started = f", started {group['started']}" if group["started"] else ""
+        print(f"run {run_id}{started}: {group['successes']}/{group['episodes']} successful "
+              f"({group['files'][0]} .. {group['files'][-1]})")
+    for skipped in summary["skipped"]:
+        print(f"skipped: {skipped['path']}: {skipped['reason']}")
     return 0

@@ -1,4 +1,9 @@
-"""``manyhands translate``: turn a folder of customized-hand episodes into Minari datasets for other hands."""
+"""``manyhands translate``: turn a folder of customized-hand episodes into Minari datasets for other hands.
+
+It fails (one line, exit 2) when it translated nothing: an empty folder, one with
+only unfinished or unreadable files, or one where every job failed. The report is
+written whole (``atomic_output``) and the datasets each whole, or not at all.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +12,7 @@ import json
 from pathlib import Path
 
 from manyhands.errors import UserError
+from manyhands.files import atomic_output, removed_if_left_empty
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -41,6 +47,8 @@ def _translate(args: argparse.Namespace) -> int:
     from manyhands.retarget.translate import TranslateConfig, default_retarget_configs, translate_folder
     from manyhands.robots.registry import list_hands
 
+    if args.demo_dir.is_file():
+        raise UserError(f"{args.demo_dir} is a file; give the folder of episode files")
     if not args.demo_dir.is_dir():
         raise FileNotFoundError(f"{args.demo_dir} is not a folder")
     hands = [h.strip() for h in args.hands.split(",") if h.strip()]
@@ -58,12 +66,19 @@ def _translate(args: argparse.Namespace) -> int:
         retarget=retarget, keep_failed=args.keep_failed, include_failed_sources=args.include_failed_sources,
         finger_pose=args.finger_pose,
     )
-    args.out.mkdir(parents=True, exist_ok=True)
-    minari_root = None if args.no_datasets else args.out / "minari"
-    report = translate_folder(args.demo_dir, hands, minari_root, config, workers=args.workers, progress=not args.json)
-    summary = report.summary(config.keep_failed)
-    summary["minari_datasets_path"] = None if minari_root is None else str(minari_root.resolve())
-    (args.out / "report.json").write_text(json.dumps(summary, indent=2) + "\n")
+    with removed_if_left_empty(args.out):
+        minari_root = None if args.no_datasets else args.out / "minari"
+        report = translate_folder(args.demo_dir, hands, minari_root, config, workers=args.workers,
+                                  progress=not args.json)
+        if not report.demos:
+            first = report.failures[0] if report.failures else None
+            raise UserError(f"{args.demo_dir}: nothing was translated: all {len(report.failures)} jobs failed"
+                            + (f" (first: {first.source_episode} -> {first.hand}: {first.error})" if first else ""))
+        summary = report.summary(config.keep_failed)
+        summary["minari_datasets_path"] = None if minari_root is None else str(minari_root.resolve())
+        text = json.dumps(summary, indent=2) + "\n"
+        with atomic_output(args.out / "report.json") as tmp:
+            tmp.write_text(text)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -76,6 +91,8 @@ def _translate(args: argparse.Namespace) -> int:
                   f"{row['mean_keypoint_error_mm']:6.1f}mm {row['max_keypoint_error_mm']:6.1f}mm {row['seconds']:8.1f}")
         for failure in summary["failures"]:
             print(f"failed: {failure['source_episode']} -> {failure['hand']}: {failure['error']}")
+        for skipped in summary["skipped_partial"] + summary["skipped_unreadable"]:
+            print(f"skipped: {skipped['path']}: {skipped['reason']}")
         if summary["datasets"]:
             print(f"datasets (MINARI_DATASETS_PATH={summary['minari_datasets_path']}):")
             for name in summary["datasets"].values():

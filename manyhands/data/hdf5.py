@@ -3,14 +3,14 @@
 Every format here follows one pattern: write ``NAME.partial.h5`` while recording,
 append rows to chunked, resizable datasets, then flush, fsync and atomically rename
 to ``NAME.h5`` when done. A crash leaves only the partial file behind; a file under
-its final name was always written completely. Only numbers, booleans and short
-byte strings are stored (never pickles).
+its final name was always written completely, and the rename never replaces an
+existing file unless asked to. Only numbers, booleans and short byte strings are
+stored (never pickles).
 """
 
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -19,6 +19,7 @@ import h5py
 import numpy as np
 
 from manyhands.errors import UserError
+from manyhands.files import replace_durably
 
 PARTIAL_SUFFIX = ".partial.h5"
 # Rows per HDF5 chunk; also how many rows are buffered in memory between writes,
@@ -61,7 +62,7 @@ def to_json(value: Any, what: str) -> str:
         raise UserError(f"{what} must be JSON-serializable: {exc}") from exc
 
 
-def _row_array(value: Any) -> np.ndarray:
+def row_array(value: Any) -> np.ndarray:
     """One step's value as an array with a storable dtype."""
     if isinstance(value, (str, bytes)):
         return np.asarray(value.encode() if isinstance(value, str) else value, dtype=f"S{STRING_BYTES}")
@@ -95,7 +96,7 @@ class RowAppender:
         """Create the (empty) datasets with the names, shapes and dtypes of a template row."""
         if self.specs:
             raise UserError("the datasets are already declared")
-        arrays = {name: _row_array(value) for name, value in template.items()}
+        arrays = {name: row_array(value) for name, value in template.items()}
         if not arrays:
             raise UserError("a row needs at least one field")
         self.specs = {name: (a.shape, a.dtype) for name, a in arrays.items()}
@@ -108,7 +109,7 @@ class RowAppender:
 
     def append(self, row: Mapping[str, Any]) -> None:
         """Buffer one row; write the buffer once it holds a chunk."""
-        arrays = {name: _row_array(value) for name, value in row.items()}
+        arrays = {name: row_array(value) for name, value in row.items()}
         if not self.specs:
             self.declare(arrays)
         missing = sorted(set(self.specs) - set(arrays))
@@ -128,6 +129,20 @@ class RowAppender:
             self._write_next()
         if len(next(iter(self._buffer.values()))) >= self.chunk:
             self._stage()
+
+    def write_columns(self, columns: Mapping[str, np.ndarray]) -> None:
+        """Append whole (n, ...) columns of the declared fields at once (after ``flush``; e.g. from a step log)."""
+        self.flush()
+        n = {len(c) for c in columns.values()}
+        if columns.keys() != self.specs.keys() or len(n) != 1:
+            raise UserError("columns must hold every declared field, all of one length")
+        for name, column in columns.items():
+            shape, dtype = self.specs[name]
+            dataset = self.group[name]
+            start = dataset.shape[0]
+            dataset.resize(start + len(column), axis=0)
+            dataset[start:] = np.asarray(column, dtype=dtype).reshape((len(column),) + shape)
+        self.n_rows += n.pop()
 
     def flush(self) -> None:
         """Write every buffered row to the file."""
@@ -153,30 +168,16 @@ class RowAppender:
         dataset[start:] = block
 
 
-def finish_atomically(partial: Path, final: Path) -> Path:
-    """fsync a closed partial file and rename it to its final name (atomic on one file system)."""
-    fd = os.open(partial, os.O_RDONLY)
+def finish_atomically(partial: Path, final: Path, overwrite: bool = False) -> Path:
+    """fsync a closed partial file and rename it to its final name; an existing one is kept (FileExistsError)."""
     try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.replace(partial, final)
-    # Make the rename itself durable.
-    try:
-        dir_fd = os.open(final.parent, os.O_RDONLY)
-    except OSError:
-        return final
-    try:
-        os.fsync(dir_fd)
-    except OSError:
-        pass
-    finally:
-        os.close(dir_fd)
-    return final
+        return replace_durably(partial, final, overwrite=overwrite)
+    except FileExistsError as exc:
+        raise FileExistsError(f"{final} exists and is never replaced; the recording stays in {partial}") from exc
 
 
 def open_for_reading(path: Path, what: str) -> h5py.File:
-    """Open an HDF5 file read-only; a missing file is FileNotFoundError, a corrupt one ValueError."""
+    """Open an HDF5 file read-only; a missing file is FileNotFoundError, a corrupt one UserError naming it."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no {what} at {path}")

@@ -13,7 +13,11 @@ Per (episode, hand) -- the unit of work of the process pool:
 
 :func:`translate_folder` runs those jobs over a folder and several hands and
 writes one Minari dataset per (task, object, hand) with
-:mod:`manyhands.data.minari_export`.
+:mod:`manyhands.data.minari_export`. Unfinished (``.partial.h5``) and unreadable
+files are skipped and listed in the report; a folder with nothing to translate is
+a UserError. Datasets are written in a staging folder and moved into place whole,
+so a failed or killed translation never leaves a half-written dataset (nor
+removes the previous one).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
+import shutil
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -30,7 +35,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from manyhands.data.recording import list_episodes, read_episode
+from manyhands.data.recording import episode_header, list_episodes, read_episode, unfinished_episodes
 from manyhands.errors import UserError
 from manyhands.retarget.actions import (
     ActionConfig,
@@ -289,6 +294,8 @@ class TranslationReport:
     seconds: float
     workers: int
     datasets: dict[str, str] = field(default_factory=dict)  # "task|object|hand" -> Minari dataset id
+    partial: list[dict[str, Any]] = field(default_factory=list)  # unfinished recordings: {path, reason, steps}
+    unreadable: list[dict[str, Any]] = field(default_factory=list)  # not episodes / corrupt: {path, reason}
 
     def kept(self, hand: str | None = None, config: TranslateConfig | None = None) -> list[TranslatedDemo]:
         """Demos that go into the datasets (successful replays unless ``keep_failed``)."""
@@ -313,6 +320,8 @@ class TranslationReport:
             "seconds": self.seconds,
             "workers": self.workers,
             "skipped_unsuccessful_sources": len(self.skipped),
+            "skipped_partial": list(self.partial),
+            "skipped_unreadable": list(self.unreadable),
             "failures": [f.__dict__ for f in self.failures],
             "datasets": dict(self.datasets),
         }
@@ -342,26 +351,44 @@ def _stats(demos: list[TranslatedDemo], keep_failed: bool) -> dict[str, Any]:
     }
 
 
-def select_episodes(demo_dir: str | Path, include_failed: bool = False) -> tuple[list[Path], list[str]]:
-    """Episode files to translate and the unsuccessful ones left out (unreadable files are kept: their job reports them)."""
-    import h5py
+@dataclass
+class EpisodeSelection:
+    """A folder's episode files sorted out for translation."""
 
-    chosen, skipped = [], []
+    chosen: list[Path]  # to translate
+    unsuccessful: list[str]  # finished, the operator did not solve them (left out unless asked)
+    partial: list[dict[str, Any]]  # unfinished recordings: {path, reason, steps}
+    unreadable: list[dict[str, Any]]  # not an episode file, or a corrupt one: {path, reason}
+
+    def nothing_to_translate(self, demo_dir: str | Path) -> UserError:
+        """The error for a selection that chose nothing, saying what was there instead."""
+        there = []
+        if self.unsuccessful:
+            there.append(f"{len(self.unsuccessful)} unsuccessful (--include-failed-sources takes them)")
+        if self.partial:
+            there.append(f"{len(self.partial)} unfinished (.partial.h5)")
+        if self.unreadable:
+            there.append(f"{len(self.unreadable)} unreadable (first: {self.unreadable[0]['reason']})")
+        return UserError(f"{demo_dir}: no episodes to translate" + (f": {'; '.join(there)}" if there else ""))
+
+
+def select_episodes(demo_dir: str | Path, include_failed: bool = False) -> EpisodeSelection:
+    """Sort a folder's files: episodes to translate, unsuccessful ones left out, partial and unreadable ones skipped."""
+    chosen, unsuccessful, unreadable = [], [], []
     for path in list_episodes(demo_dir):
-        if include_failed:
-            chosen.append(path)
-            continue
         try:
-            # The success flag alone, without reading the steps (the job reads them).
-            with h5py.File(path, "r") as f:
-                success = bool(f.attrs.get("success", False))
-        except OSError:
-            success = True  # let the job fail with read_episode's message
-        if success:
+            # The header alone, without the steps (the job reads them).
+            header = episode_header(path)
+        except UserError as exc:
+            unreadable.append({"path": str(path), "reason": str(exc)})
+            continue
+        if not header["complete"]:
+            unreadable.append({"path": str(path), "reason": f"{path} is an unfinished episode"})
+        elif include_failed or header["success"]:
             chosen.append(path)
         else:
-            skipped.append(str(path))
-    return chosen, skipped
+            unsuccessful.append(str(path))
+    return EpisodeSelection(chosen, unsuccessful, unfinished_episodes(demo_dir), unreadable)
 
 
 def run_jobs(
@@ -402,22 +429,59 @@ def translate_folder(
     workers: int | None = None,
     progress: bool = True,
 ) -> TranslationReport:
-    """Translate a folder of episodes to ``hands``; with ``out_dir`` also write the Minari datasets there."""
+    """Translate a folder of episodes to ``hands``; with ``out_dir`` also write the Minari datasets there.
+
+    A folder with no episode to translate is a UserError saying what it holds instead.
+    """
     config = config or TranslateConfig()
     workers = workers if workers is not None else min(2, os.cpu_count() or 1)
     start = time.perf_counter()
-    paths, skipped = select_episodes(demo_dir, config.include_failed_sources)
+    if not Path(demo_dir).is_dir():
+        raise UserError(f"{demo_dir} is not a folder of episodes")
+    selection = select_episodes(demo_dir, config.include_failed_sources)
+    if not selection.chosen:
+        raise selection.nothing_to_translate(demo_dir)
     demos: list[TranslatedDemo] = []
     failures: list[TranslationFailure] = []
-    for result in run_jobs(paths, hands, config, workers, progress):
+    for result in run_jobs(selection.chosen, hands, config, workers, progress):
         (failures if isinstance(result, TranslationFailure) else demos).append(result)
     # Deterministic order whatever the pool's: by episode, then by hand.
     demos.sort(key=lambda d: (d.source_episode, d.hand))
     failures.sort(key=lambda f: (f.source_episode, f.hand))
-    report = TranslationReport(demos, failures, skipped, 0.0, workers)
-    if out_dir is not None:
-        from manyhands.data.minari_export import write_datasets
-
-        report.datasets = write_datasets(report.kept(config=config), out_dir)
+    report = TranslationReport(demos, failures, selection.unsuccessful, 0.0, workers,
+                               partial=selection.partial, unreadable=selection.unreadable)
+    kept = report.kept(config=config)
+    if out_dir is not None and kept:
+        report.datasets = write_datasets_whole(kept, out_dir)
     report.seconds = time.perf_counter() - start
     return report
+
+
+def write_datasets_whole(demos: Sequence[TranslatedDemo], root: str | Path) -> dict[str, str]:
+    """Write the Minari datasets of ``demos`` under ``root``, each complete or not at all.
+
+    They are written in a staging folder beside ``root``, then each dataset folder is
+    moved into place (an earlier dataset of the same id is replaced only then).
+    """
+    from manyhands.data.minari_export import write_datasets
+
+    root = Path(root).resolve()
+    root.mkdir(parents=True, exist_ok=True)
+    staging = root.with_name(f".{root.name}.staging-{os.getpid()}")
+    try:
+        ids = write_datasets(demos, staging)
+        for dataset in ids.values():
+            src, dst = staging / dataset, root / dataset
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            old = dst.with_name(f".{dst.name}.old-{os.getpid()}")
+            if dst.exists():
+                os.replace(dst, old)  # a folder cannot be renamed over a non-empty one
+            os.replace(src, dst)
+            shutil.rmtree(old, ignore_errors=True)
+        for meta in staging.glob("*/*.json"):  # Minari's namespace metadata, if it wrote any
+            target = root / meta.relative_to(staging)
+            if not target.exists():
+                os.replace(meta, target)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return ids

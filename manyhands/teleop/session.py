@@ -10,7 +10,13 @@ away). Per frame:
 
 The loop never stops on bad input: a lost hand holds the robot still
 (confidence 0), a camera that disconnects ends the session after saving
-nothing partial as final (the episode in progress stays a ``.partial.h5``).
+nothing partial as final (the episode in progress stays a ``.partial.h5``,
+which also keeps all but the last second of an episode if the process is killed).
+
+Recording into a folder: each episode takes the folder's next free number
+(:func:`~manyhands.data.recording.new_episode_writer`; a second run continues the
+numbering, never replacing a file), and the session's run record
+(``run_<id>.json``, :mod:`manyhands.data.runs`) lists the episodes it wrote.
 """
 
 from __future__ import annotations
@@ -24,20 +30,16 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from manyhands.data.hdf5 import DEFAULT_CHUNK
-from manyhands.data.recording import EpisodeMetadata, EpisodeWriter, default_state_spec
+from manyhands.data.recording import EpisodeMetadata, default_state_spec, new_episode_writer
+from manyhands.data.runs import RunRecord
 from manyhands.errors import UserError
 from manyhands.geometry import quat_to_mat
 from manyhands.perception.calibration import Calibration, CalibrationConfig, Calibrator
-from manyhands.perception.sources.base import SourceDisconnected
 from manyhands.perception.tracker import HandTracker, TrackerConfig
 from manyhands.perception.types import CameraFrame, HandState, LandmarkFrame
 from manyhands.teleop.alignment import SceneAlignment
 from manyhands.teleop.view import ViewStatus, compose_view
 
-# Rows of a recorded episode held in memory before a write (and per HDF5 chunk: 512 MuJoCo states
-# of the customized hand in a Relocate scene are about 1.6 MB).
-MAX_EPISODE_CHUNK = 512
 
 @dataclass
 class SessionConfig:
@@ -66,6 +68,7 @@ class EpisodeResult:
     seconds: float  # wall-clock time the episode took
     path: Path | None = None
     mean_confidence: float = 0.0
+    run: str | None = None  # the run id stored in the episode's metadata
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -93,7 +96,11 @@ class StageTimer:
 
 
 class TeleopSession:
-    """Runs calibration and episodes of teleoperation of ``env`` from ``source``."""
+    """Runs calibration and episodes of teleoperation of ``env`` from ``source``.
+
+    With ``out_dir`` it records every episode there; ``run`` is the record that
+    lists them (default: a new one in ``out_dir``, written at the first episode).
+    """
 
     def __init__(
         self,
@@ -108,11 +115,15 @@ class TeleopSession:
         env_id: str = "",
         env_kwargs: dict | None = None,
         on_command: Callable[[], str | None] | None = None,
+        run: RunRecord | None = None,
     ):
         self.env = env.unwrapped if hasattr(env, "unwrapped") else env
         self.source = source
         self.detector = detector
         self.out_dir = Path(out_dir) if out_dir is not None else None
+        if run is None and self.out_dir is not None:
+            run = RunRecord(self.out_dir, command="session")
+        self.run = run
         self.sink = sink
         self.config = config or SessionConfig()
         self.calibration = calibration
@@ -217,11 +228,17 @@ class TeleopSession:
             hand_mjcf=hand.spec.to_xml() if hand.name == "customized" else "",
             timestep=float(self.env.control_dt),
             state_spec=default_state_spec(),
-            extra={"hand": hand.name, "fps": self.fps, "source": type(self.source).__name__},
+            extra={"hand": hand.name, "fps": self.fps, "source": type(self.source).__name__,
+                   "run": None if self.run is None else self.run.run_id},
         )
 
-    def run_episode(self, seed: int, record: bool = True) -> EpisodeResult:
-        """Reset the scene with ``seed`` and teleoperate one episode to the horizon."""
+    def run_episode(
+        self, seed: int, record: bool = True, on_frame: Callable[[int, int], None] | None = None
+    ) -> EpisodeResult:
+        """Reset the scene with ``seed`` and teleoperate one episode to the horizon.
+
+        ``on_frame(steps, horizon)`` is called after every frame (a progress bar).
+        """
         if self.calibration is None:
             self.calibrate()
         env = self.env
@@ -242,11 +259,12 @@ class TeleopSession:
         horizon = int(getattr(env, "horizon", 250))
         writer = None
         if record and self.out_dir is not None:
-            path = self.out_dir / f"episode_{len(self.results):04d}_seed{seed}.h5"
-            # The episode's rows stay in memory and are written when it ends (or the camera goes):
-            # an HDF5 write on the frame path costs 1-5 ms, the whole budget of the stages after detection.
-            writer = EpisodeWriter(path, self._metadata(seed), overwrite=True,
-                                   chunk=min(max(DEFAULT_CHUNK, horizon + 1), MAX_EPISODE_CHUNK))
+            if self.run is not None:
+                self.run.claim()  # the run id goes into the episode's metadata: make it this run's for good
+            # The folder's next free number. Steps stay in memory and go to the episode's step log
+            # twice a second with one write; the HDF5 datasets are written when it ends (HDF5 writes
+            # on the frame path cost 1-5 ms, the whole budget of the stages after detection).
+            writer = new_episode_writer(self.out_dir, seed, self._metadata(seed))
         steps, frame_index = 0, 0
         stage_times: dict[str, float | None] = {"stage1": None, "stage2": None}
         info: dict[str, Any] = {"success": False, "stage1": False, "stage2": False}
@@ -294,11 +312,14 @@ class TeleopSession:
                 self._status.stage = _stage_label(info)
                 command = self._show(frame_index) or (self.on_command() if self.on_command else None)
                 frame_index += 1
+                if on_frame is not None:
+                    on_frame(steps, horizon)
                 if command in ("save", "discard", "reset", "quit") or info.get("unstable"):
                     break
-        except SourceDisconnected:
+        except BaseException:
+            # The camera went away, Ctrl-C, a bug: the partial file keeps what was recorded.
             if writer is not None:
-                writer.flush()  # the partial file keeps what was recorded
+                writer.abandon()
             raise
         success = bool(info.get("success", False))
         path = None
@@ -307,11 +328,14 @@ class TeleopSession:
                 writer.discard()
             else:
                 path = writer.close(success, {k: bool(info.get(k, False)) for k in ("success", "stage1", "stage2")})
+                if self.run is not None:
+                    self.run.add_episode(path, seed, success, steps)
         result = EpisodeResult(
             seed=seed, success=success, stage1=stage_times["stage1"] is not None,
             stage2=stage_times["stage2"] is not None, stage1_time=stage_times["stage1"],
             stage2_time=stage_times["stage2"], steps=steps, seconds=time.perf_counter() - wall_start,
             path=path, mean_confidence=float(np.mean(confidences)) if confidences else 0.0,
+            run=None if path is None or self.run is None else self.run.run_id,
         )
         if success:
             self.demos += 1
