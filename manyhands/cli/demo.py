@@ -101,7 +101,7 @@ def run_demo(args: argparse.Namespace) -> int:
                        str(budget.demos), "--seed", str(args.seed), "--out", str(demos), "--video", "--json"])
     _stage(summary, "teleop_demos", t, episodes=collected["episodes"], successes=collected["successes"],
            success_rate=collected["success_rate"], demos_per_hour=collected["demos_per_hour"],
-           video=collected["files"].get("video"))
+           video=str(demos / collected["files"]["video"]))
 
     # 2. Translation to three hands with the replay check.
     t = time.perf_counter()
@@ -137,9 +137,8 @@ def run_demo(args: argparse.Namespace) -> int:
         _call(["report", *runs.values(), "--out", str(report_dir)])
         best = runs.get("dapg", next(iter(runs.values())))
         _policy_video(Path(best), report_dir / "policy.mp4", seed=args.seed, steps=budget.video_steps)
-    video = collected["files"].get("video")  # this run's (an earlier run's keeps its own name)
-    if video and Path(video).exists():
-        shutil.copy(video, report_dir / "operator_view.mp4")
+    # This run's video (a file name in the demos folder; an earlier run's keeps its own name).
+    shutil.copy(demos / collected["files"]["video"], report_dir / "operator_view.mp4")
     _stage(summary, "report", t, folder=str(report_dir))
 
     summary["seconds"] = round(time.perf_counter() - start, 1)
