@@ -2,7 +2,7 @@
 
 For every seed a fresh operator shape (``HandShape.random(1000 + seed)``), its
 customized hand, and a randomized scene (``reset(seed=seed)``); the script's
-targets go straight to ``step_joint_targets`` with confidence 1 (the env's 5 Hz
+targets go through ``TeleopDriver.step`` with confidence 1 (the driver's 5 Hz
 target filter still applies). ``--noise pipeline`` perturbs the targets as the
 perception pipeline does (wrist bias 5 mm, jitter 3 mm / 0.07 rad, finger noise
 0.1 rad, 2 steps of latency); ``--noise mild`` with 1 deg orientation jitter.

@@ -7,7 +7,7 @@ import functools
 import mujoco
 import numpy as np
 import pytest
-from test_retarget import _customized_source
+from conftest import customized_source as _customized_source
 
 from manyhands.hand import HandShape
 from manyhands.retarget import HandKinematics, RetargetConfig, retarget_trajectory
@@ -148,7 +148,7 @@ def test_scale_follows_the_operator() -> None:
 
 
 def _middle_tip(shape: HandShape) -> np.ndarray:
-    from manyhands.retarget.config import human_flat_keypoints
+    from manyhands.retarget.defaults import human_flat_keypoints
 
     keypoints = human_flat_keypoints(shape)
     return keypoints["middle_tip"] - keypoints["palm"]

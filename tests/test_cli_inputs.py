@@ -435,7 +435,9 @@ def test_numba_caches_under_the_users_cache_not_beside_the_source(tmp_path):
 
 def test_package_functions_cache_their_compilation():
     # What the cache folder is for: every compiled function of the package keeps its machine code.
-    for path in (PACKAGE_DIR / "hand" / "chain_solver.py", PACKAGE_DIR / "hand" / "fitting.py",
-                 PACKAGE_DIR / "perception" / "wrist_pose.py"):
+    compiled = [p for p in PACKAGE_DIR.rglob("*.py") if "numba" in p.read_text()]
+    assert {p.name for p in compiled} >= {"chain_solver.py", "palm.py", "wrist_pose.py", "problem.py", "tree.py"}
+    for path in compiled:
         text = path.read_text()
-        assert text.count("@numba.njit(") == text.count("@numba.njit(cache=True)") > 0, path
+        decorators = text.count("@numba.njit") + text.count("@njit") + text.count("@numba.jit")
+        assert decorators == text.count("@numba.njit(cache=True)"), path

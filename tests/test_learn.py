@@ -11,7 +11,7 @@ import torch
 
 from manyhands.cli.main import main
 from manyhands.learn.bc import BCArgs, behaviour_clone
-from manyhands.learn.dapg import DAPG, DAPGArgs, demo_weight
+from manyhands.learn.dapg import DAPG, DAPGArgs
 from manyhands.learn.demos import Demos, check_spaces, load_demos, save_npz
 from manyhands.learn.envs import EnvSpec
 from manyhands.learn.npg import NPG, NPGArgs, PolicyBatch, conjugate_gradient, gae
@@ -121,38 +121,52 @@ def test_gae_matches_a_hand_computation() -> None:
     assert np.allclose(gae(rewards, np.zeros(3), 0.5, 1.0), [1 + 0.5 * 2 + 0.25 * 3, 2 + 0.5 * 3, 3])
 
 
-def test_dapg_demo_weight_follows_the_schedule() -> None:
-    adv = torch.tensor([-1.0, 0.5, 2.0])
-    assert demo_weight(0.1, 0.95, 0, adv) == pytest.approx(0.2)
-    assert demo_weight(0.1, 0.95, 10, adv) == pytest.approx(0.1 * 0.95**10 * 2.0)
+def _pendulum_paths(policy: GaussianMLPPolicy, n: int = 3) -> list:
+    """``n`` rollouts of ``policy`` on the 20-step Pendulum."""
+    return LocalSampler(PENDULUM, workers=1).sample(policy_arrays(policy), n, seed=0, iteration=0)
+
+
+def test_dapg_demo_weight_decays_by_lambda1_and_mjrl_drops_max_advantage() -> None:
     torch.manual_seed(0)
     policy = GaussianMLPPolicy(3, 1)
-    dapg = DAPG(policy, ValueMLP(3), DAPGArgs(lambda0=0.1, lambda1=0.9), horizon=20,
-                demo_obs=np.zeros((5, 3)), demo_actions=np.zeros((5, 1)))
-    paths = LocalSampler(PENDULUM, workers=1).sample(policy_arrays(policy), 2, seed=0, iteration=0)
-    batch = dapg.build_batch(paths, iteration=3)
-    assert batch.extra_weights is not None and batch.extra_weights.shape == (5,)
-    assert float(batch.extra_weights[0]) == pytest.approx(0.1 * 0.9**3 * float(batch.advantages.max()), rel=1e-6)
+    paths, value = _pendulum_paths(policy), ValueMLP(3)
+    weights = {}
+    for rule in ("paper", "mjrl"):
+        dapg = DAPG(policy, value, DAPGArgs(lambda0=0.1, lambda1=0.9, demo_weight=rule), horizon=20,
+                    demo_obs=np.zeros((5, 3)), demo_actions=np.zeros((5, 1)))
+        batches = [dapg.build_batch(paths, iteration=k) for k in (0, 3)]
+        assert all(b.extra_weights.shape == (5,) and len(set(b.extra_weights.tolist())) == 1 for b in batches)
+        w0, w3 = (float(b.extra_weights[0]) for b in batches)
+        assert w3 / w0 == pytest.approx(0.9**3)
+        weights[rule] = w0
+    # Same value net, same paths: the two rules differ by exactly the batch's largest advantage.
+    assert weights["paper"] / weights["mjrl"] == pytest.approx(float(batches[0].advantages.max()), rel=1e-5)
 
 
 def test_dapg_with_lambda0_zero_is_exactly_npg() -> None:
+    demos = {"demo_obs": np.random.default_rng(0).uniform(-1, 1, (9, 3)),
+             "demo_actions": np.random.default_rng(1).uniform(-2, 2, (9, 1))}
+
     def updated(algo_cls, args, **extra) -> torch.Tensor:
         torch.manual_seed(3)
-        policy = GaussianMLPPolicy(4, 2)
-        algo = algo_cls(policy, ValueMLP(4), args, horizon=10, **extra)
-        batch = _random_batch(policy, 64, seed=5)
-        if isinstance(algo, DAPG):  # what DAPG.build_batch adds, on the same on-policy batch
-            w = demo_weight(args.lambda0, args.lambda1, 0, batch.advantages)
-            batch = PolicyBatch(batch.obs, batch.actions, batch.advantages, algo.demo_obs, algo.demo_actions,
-                                torch.full((algo.demo_obs.shape[0],), w))
-        algo.update_policy(batch)
+        policy, value = GaussianMLPPolicy(3, 1), ValueMLP(3)
+        algo = algo_cls(policy, value, args, horizon=20, **extra)
+        algo.update_policy(algo.build_batch(_pendulum_paths(policy), iteration=0))
         return flat_params(policy)
 
-    demos = {"demo_obs": np.random.default_rng(0).standard_normal((9, 4)),
-             "demo_actions": np.random.default_rng(1).standard_normal((9, 2))}
     npg = updated(NPG, NPGArgs())
     assert torch.equal(updated(DAPG, DAPGArgs(lambda0=0.0), **demos), npg)
     assert not torch.allclose(updated(DAPG, DAPGArgs(lambda0=0.1), **demos), npg)
+
+
+def test_npg_step_reaches_the_kl_of_its_normalized_step() -> None:
+    # alpha = sqrt(delta / g.F^-1 g) makes the quadratic model of the KL exactly delta / 2 (CG's iterate d
+    # satisfies d.F d = g.d after any number of iterations); a small step stays in that model's range.
+    torch.manual_seed(0)
+    policy = GaussianMLPPolicy(4, 2)
+    stats = NPG(policy, ValueMLP(4), NPGArgs(step_size=0.01), horizon=10).update_policy(_random_batch(policy, 256, 1))
+    assert stats["kl"] == pytest.approx(0.005, rel=0.1)
+    assert stats["surrogate_gain"] > 0
 
 
 def test_trpo_line_search_keeps_kl_within_max_kl() -> None:
@@ -283,8 +297,10 @@ def test_train_resume_eval_report(tmp_path: Path, capsys: pytest.CaptureFixture[
 
     assert main(["eval", str(resumed), "--episodes", "3", "--json"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert result["episodes"] == 3 and 0.0 <= result["success_rate"] <= 1.0
-    assert np.isfinite(result["mean_return"]) and result["mean_return"] < 0  # Pendulum's rewards are <= 0
+    assert result["episodes"] == 3 and result["deterministic"] is True
+    # Evaluation episodes come from their own seed stream: evaluating again gives the same numbers.
+    assert main(["eval", str(resumed), "--episodes", "3", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == result
 
     trpo = tmp_path / "trpo"
     assert main(["train", "--algo", "trpo", "--env", "Pendulum-v1", "--max-episode-steps", "20",
@@ -362,3 +378,85 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path, monkeypat
     a = torch.load(tmp_path / "straight" / "checkpoint" / "policy.pt", weights_only=True)
     b = torch.load(killed / "checkpoint" / "policy.pt", weights_only=True)
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+# ---- learning progress ------------------------------------------------------
+def _pendulum_controller_demos(path: Path, episodes: int = 10, length: int = 50) -> Path:
+    """Pendulum demos of a hand-made controller: pump energy, then PD near the top (good, not optimal)."""
+    import gymnasium
+
+    env = gymnasium.make("Pendulum-v1", max_episode_steps=length)
+    eps = []
+    for k in range(episodes):
+        o, _ = env.reset(seed=1000 + k)
+        obs, act = [], []
+        for _ in range(length):
+            a = np.clip([-(10 * o[1] + 2 * o[2]) if o[0] > 0.8 else 2.0 * np.sign(o[2])], -2, 2)
+            obs.append(o)
+            act.append(a.astype(np.float32))
+            o, *_ = env.step(act[-1])
+        eps.append((np.array(obs, np.float32), np.array(act)))
+    save_npz(path, Demos(eps))
+    return path
+
+
+def _trained_return(tmp_path: Path, name: str, algo: str, iterations: int, demos: Path | None = None) -> float:
+    """Mean return of the deterministic policy after ``iterations`` updates on the 50-step Pendulum."""
+    from manyhands.learn.config import ARGS_CLASS, TrainConfig
+    from manyhands.learn.evaluate import evaluate
+    from manyhands.learn.runner import train
+
+    config = TrainConfig(algo=algo, env=EnvSpec("Pendulum-v1", max_episode_steps=50), out=tmp_path / name,
+                         demos=None if demos is None else str(demos), iterations=iterations,
+                         trajectories_per_iter=40, workers=1, algo_args=ARGS_CLASS[algo]())
+    train(config, progress=False)
+    return evaluate(tmp_path / name, episodes=20)["mean_return"]
+
+
+def test_npg_improves_the_return_on_pendulum(tmp_path: Path) -> None:
+    before = _trained_return(tmp_path, "before", "npg", 0)
+    after = _trained_return(tmp_path, "after", "npg", 20)
+    assert after > before + 60  # measured: -299 -> -180
+
+
+def test_dapg_with_demos_beats_behaviour_cloning_alone(tmp_path: Path) -> None:
+    demos = _pendulum_controller_demos(tmp_path / "demos.npz")
+    bc = _trained_return(tmp_path, "bc", "bc", 1, demos)
+    dapg = _trained_return(tmp_path, "dapg", "dapg", 20, demos)
+    assert dapg > bc + 80  # measured: BC -338, DAPG -161
+
+
+def test_bc_can_set_the_log_std_from_the_demo_actions() -> None:
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((500, 3)).astype(np.float32)
+    actions = (rng.standard_normal((500, 2)) * [0.2, 1.5]).astype(np.float32)
+    torch.manual_seed(0)
+    kept, spread = GaussianMLPPolicy(3, 2, init_log_std=-0.5), GaussianMLPPolicy(3, 2)
+    behaviour_clone(kept, obs, actions, BCArgs(epochs=1))
+    behaviour_clone(spread, obs, actions, BCArgs(epochs=1, log_std="demos"))
+    assert torch.equal(kept.log_std.detach(), torch.full((2,), -0.5))
+    assert np.allclose(spread.log_std.detach().exp().numpy(), actions.std(0), rtol=1e-4)
+
+
+# ---- every hyper-parameter is a flag --------------------------------------------
+def test_algorithm_settings_are_flags_and_reach_the_config(tmp_path: Path) -> None:
+    demos = _pendulum_demos(tmp_path / "demos.npz")
+    flags = ["--gamma", "0.9", "--gae-lambda", "0.8", "--cg-iters", "3", "--cg-damping", "0.01",
+             "--vf-epochs", "1", "--vf-batch-size", "16", "--vf-lr", "0.01", "--bc-epochs", "2", "--bc-lr", "0.01",
+             "--lambda0", "0.2", "--demo-weight", "mjrl", "--bc-log-std", "demos", "--hidden", "8", "8",
+             "--init-log-std", "-1"]
+    assert main(_train_args(tmp_path / "run", demos, 1, *flags)) == 0
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["algo_args"] == {
+        "gamma": 0.9, "gae_lambda": 0.8, "step_size": 0.05, "cg_iters": 3, "cg_damping": 0.01,
+        "fisher_subsample": 1, "vf_epochs": 1, "vf_batch_size": 16, "vf_lr": 0.01, "lambda0": 0.2,
+        "lambda1": 0.95, "demo_weight": "mjrl"}
+    assert config["bc"] == {"epochs": 2, "batch_size": 32, "lr": 0.01, "log_std": "demos"}
+    assert config["hidden"] == [8, 8] and config["init_log_std"] == -1
+    assert torch.load(tmp_path / "run" / "checkpoint" / "policy.pt", weights_only=True)["mean_net.0.weight"].shape \
+        == (8, 3)
+    # A setting of another algorithm is refused, not ignored; so is a resume that changes one.
+    assert main(_train_args(tmp_path / "other", demos, 1, "--max-kl", "0.1")) == 2
+    assert main(["train", "--resume", "--gamma", "0.5", "--quiet", "--out", str(tmp_path / "run")]) == 2
+    assert main(["train", "--resume", "--gamma", "0.9", "--hidden", "8", "8", "--iterations", "2", "--quiet",
+                 "--out", str(tmp_path / "run")]) == 0

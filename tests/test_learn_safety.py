@@ -243,6 +243,81 @@ def test_an_invalid_config_json_is_refused_naming_the_file_and_field(
     assert str(two_done / "config.json") in line and named in line, line
 
 
+# A config.json as written before the format key (format 1), by the code of issue 13.
+FORMAT_1_CONFIG = """\
+{
+ "algo": "dapg",
+ "env": {
+  "env_id": "Pendulum-v1",
+  "kwargs": {},
+  "max_episode_steps": 20,
+  "fix_adroit_reward": true
+ },
+ "out": "runs/pendulum_dapg_0",
+ "demos": "demos.npz",
+ "num_demos": null,
+ "seed": 0,
+ "iterations": 3,
+ "trajectories_per_iter": 4,
+ "workers": 1,
+ "backend": "local",
+ "address": null,
+ "checkpoint_every": 5,
+ "bc": {
+  "epochs": 5,
+  "batch_size": 32,
+  "lr": 0.001
+ },
+ "algo_args": {
+  "gamma": 0.995,
+  "gae_lambda": 0.97,
+  "step_size": 0.05,
+  "cg_iters": 10,
+  "cg_damping": 0.0001,
+  "fisher_subsample": 1,
+  "vf_epochs": 2,
+  "vf_batch_size": 64,
+  "vf_lr": 0.001,
+  "lambda0": 0.1,
+  "lambda1": 0.95
+ },
+ "hidden": [
+  32,
+  32
+ ],
+ "label": "",
+ "task": "Pendulum",
+ "hand": "-",
+ "run_name": "Pendulum__-__dapg__0"
+}
+"""
+
+
+def test_a_format_1_config_json_still_loads_with_the_defaults_it_ran_with(tmp_path: Path) -> None:
+    from manyhands.learn.config import TrainConfig, load_config
+
+    (tmp_path / "config.json").write_text(FORMAT_1_CONFIG)
+    config = load_config(tmp_path)
+    assert config.algo == "dapg" and config.algo_args.lambda0 == 0.1 and config.hidden == (32, 32)
+    # The fields added since take the defaults those runs used.
+    assert (config.init_log_std, config.bc.log_std, config.algo_args.demo_weight) == (-0.5, "init", "paper")
+    written = config.to_dict()
+    assert written["format"] == 2 and TrainConfig.from_dict(written) == config
+    old = json.loads(FORMAT_1_CONFIG)
+    assert {k: v for k, v in written.items() if k in old and k != "out"} == {
+        k: v for k, v in old.items() if k not in ("out", "bc", "algo_args")} | {
+        "bc": {**old["bc"], "log_std": "init"}, "algo_args": {**old["algo_args"], "demo_weight": "paper"}}
+
+
+def test_a_config_json_of_a_newer_format_is_refused(tmp_path: Path) -> None:
+    from manyhands.errors import UserError
+    from manyhands.learn.config import load_config
+
+    (tmp_path / "config.json").write_text(json.dumps({**json.loads(FORMAT_1_CONFIG), "format": 3}))
+    with pytest.raises(UserError, match="format 3"):
+        load_config(tmp_path)
+
+
 # ---- bad input: exit 2, one line ---------------------------------------------------
 def _demo_files(tmp_path: Path) -> dict[str, Path]:
     """A text file named .h5 and .npz, a corrupt HDF5 file, an NPZ without the arrays."""
@@ -332,3 +407,26 @@ def test_eval_json_and_report_are_written_whole(straight: Path, tmp_path: Path) 
     assert main(["report", str(straight), "--out", str(tmp_path / "r")]) == 0
     assert sorted(p.name for p in (tmp_path / "r").iterdir()) == ["curves.png", "table.json", "table.md"]
     assert not [p for p in straight.iterdir() if ".tmp" in p.name]
+
+
+# ---- the CLI's optional command groups -----------------------------------------------
+def test_a_group_whose_optional_dependency_is_missing_is_left_out_with_a_note(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from manyhands.cli import main as cli
+
+    monkeypatch.setattr(cli, "installed", lambda name: name != "torch")
+    parser = cli.build_parser()
+    assert "train, eval, report, ablate need torch: pip install 'manyhands[learn]'" in " ".join(
+        parser.format_help().split())
+    with pytest.raises(SystemExit):
+        parser.parse_args(["train", "--out", "x"])
+    assert "invalid choice: 'train'" in capsys.readouterr().err
+    assert "hands" in parser.parse_args(["hands", "list"]).command
+
+
+def test_a_missing_manyhands_module_breaks_the_cli_instead_of_hiding_a_group(monkeypatch: pytest.MonkeyPatch) -> None:
+    from manyhands.cli import main as cli
+
+    monkeypatch.setattr(cli, "GROUPS", (*cli.GROUPS, cli.Group("manyhands.cli.no_such_group")))
+    with pytest.raises(ModuleNotFoundError, match="no_such_group"):
+        cli.build_parser()

@@ -9,8 +9,10 @@ import json
 import mujoco
 import numpy as np
 import pytest
+from conftest import customized_source as _customized_source
 
 from manyhands.hand import HandShape, forward_kinematics, random_pose_sequence
+from manyhands.hand.palm import wrist_frame, wrist_frame_one
 from manyhands.hand.skeleton import LANDMARK_NAMES
 from manyhands.retarget import (
     HandKinematics,
@@ -19,10 +21,17 @@ from manyhands.retarget import (
     SourceKeypoints,
     position_problem,
     retarget_trajectory,
-    source_from_customized,
 )
-from manyhands.retarget.optimizer import euler_xyz, palm_anchored_targets, wrist_frame, wrist_frame_one
-from manyhands.robots.customized import pose_to_qpos
+from manyhands.retarget.config import (
+    ClearanceConfig,
+    KeypointWeights,
+    OnlineConfig,
+    PinchConfig,
+    RootConfig,
+    SolverConfig,
+)
+from manyhands.retarget.keypoints import palm_anchored_targets
+from manyhands.retarget.problem import DAMPING_START, KeypointProblem
 from manyhands.robots.registry import build_hand, list_hands
 
 TARGETS = [h for h in list_hands() if h != "customized"]
@@ -38,18 +47,6 @@ MAX_BOUND = 0.13
 @functools.cache
 def _hand(name: str):
     return build_hand(name)
-
-
-@functools.cache
-def _customized_source(n_frames: int = 60, seed: int = 0, frames_per_key: int = 6) -> SourceKeypoints:
-    """The customized hand's keypoints along a random motion (root moving and turning too)."""
-    rng = np.random.default_rng(seed)
-    pose = random_pose_sequence(rng, n_frames, n_keys=max(2, n_frames // frames_per_key), scale=1.0)
-    qpos = np.zeros((n_frames, 51))
-    qpos[:, 6:] = pose_to_qpos(pose)
-    qpos[:, :3] = np.linspace([0.0, 0.0, 0.2], [0.05, -0.05, 0.25], n_frames)
-    qpos[:, 3:6] = np.linspace([0.2, -0.3, 0.5], [-0.3, 0.4, -0.8], n_frames)
-    return source_from_customized(_hand("customized"), qpos)
 
 
 @functools.cache
@@ -112,7 +109,7 @@ def test_couplings_leave_only_master_dofs(name: str) -> None:
 def test_gradient_matches_finite_differences_of_the_objective() -> None:
     """The smoothness term is in the objective and the gradient alike (not the gradient only)."""
     hand = _hand("svh")
-    config = RetargetConfig.for_hand(hand, alpha=0.05)  # large, so the term is visible in the check
+    config = RetargetConfig.for_hand(hand, solver=SolverConfig(alpha=0.05))  # large, so the term is visible in the check
     problem = position_problem(hand, config)
     rng = np.random.default_rng(3)
     kin = problem.kin
@@ -212,17 +209,6 @@ def test_arm_hand_root_by_ik() -> None:
     np.testing.assert_allclose(res.keypoint_error.mean(), flying.keypoint_error.mean(), atol=1e-3)
 
 
-def test_euler_xyz_round_trip() -> None:
-    rng = np.random.default_rng(0)
-    angles = rng.uniform(-1.4, 1.4, (20, 3))
-    c, s = np.cos(angles), np.sin(angles)
-    one, zero = np.ones(20), np.zeros(20)
-    rx = np.stack([one, zero, zero, zero, c[:, 0], -s[:, 0], zero, s[:, 0], c[:, 0]], 1).reshape(20, 3, 3)
-    ry = np.stack([c[:, 1], zero, s[:, 1], zero, one, zero, -s[:, 1], zero, c[:, 1]], 1).reshape(20, 3, 3)
-    rz = np.stack([c[:, 2], -s[:, 2], zero, s[:, 2], c[:, 2], zero, zero, zero, one], 1).reshape(20, 3, 3)
-    np.testing.assert_allclose(euler_xyz(rx @ ry @ rz), angles, atol=1e-12)
-
-
 def test_warm_start_reduces_iterations() -> None:
     hand = _hand("allegro")
     config = RetargetConfig.for_hand(hand)
@@ -236,9 +222,9 @@ def test_warm_start_reduces_iterations() -> None:
     x_all = problem.kin.free(res.q[:, 6:])
     warm, cold = [], []
     for t in range(1, 90, 4):
-        warm.append(problem.solve(x_all[t - 1], targets[t], x_all[t - 1], tol=config.tol).iterations)
+        warm.append(problem.solve(x_all[t - 1], targets[t], x_all[t - 1], tol=config.solver.tol).iterations)
         cold.append(
-            problem.solve(problem.kin.default_free(), targets[t], x_all[t - 1], tol=config.tol).iterations
+            problem.solve(problem.kin.default_free(), targets[t], x_all[t - 1], tol=config.solver.tol).iterations
         )
     assert np.mean(warm) < 0.6 * np.mean(cold)
     assert np.mean(warm) <= 8
@@ -251,10 +237,10 @@ def test_smoothness_term_lowers_frame_to_frame_jumps() -> None:
     noisy_src = SourceKeypoints(noisy, src.wrist_pos, src.wrist_rot)
     hand = _hand("allegro")
     rough = retarget_trajectory(
-        noisy_src, hand, RetargetConfig(hand="allegro", alpha=0.0), include_root=False
+        noisy_src, hand, RetargetConfig(hand="allegro", solver=SolverConfig(alpha=0.0)), include_root=False
     )
     smooth = retarget_trajectory(
-        noisy_src, hand, RetargetConfig(hand="allegro", alpha=2e-3), include_root=False
+        noisy_src, hand, RetargetConfig(hand="allegro", solver=SolverConfig(alpha=2e-3)), include_root=False
     )
 
     def jump(q: np.ndarray) -> float:
@@ -292,7 +278,7 @@ def test_landmark_source_without_wrist_gives_finger_joints_only() -> None:
 
 def test_config_validation_and_loading(tmp_path) -> None:
     with pytest.raises(ValueError, match="alpha"):
-        RetargetConfig(hand="allegro", alpha=-1.0)
+        SolverConfig(alpha=-1.0)
     with pytest.raises(ValueError, match="scale"):
         RetargetConfig(hand="allegro", scale=0.0)
     with pytest.raises(ValueError, match="unknown landmark"):
@@ -328,7 +314,7 @@ def test_online_retargeting_from_landmarks(name: str, mode: str) -> None:
     hand = _hand(name)
     # No time budget here: with one, results depend on the machine's load.
     retargeter = OnlineRetargeter(
-        hand, mode=mode, config=RetargetConfig(hand=name, online_time_budget_ms=None)
+        hand, mode=mode, config=RetargetConfig(hand=name, online=OnlineConfig(time_budget_ms=None))
     )
     kin = retargeter.problem.kin
     landmarks = _landmarks(40)
@@ -339,7 +325,7 @@ def test_online_retargeting_from_landmarks(name: str, mode: str) -> None:
     x = kin.free(res.q)
     assert np.all(x >= kin.lower - 1e-9) and np.all(x <= kin.upper + 1e-9)
     np.testing.assert_allclose(res.q, kin.full(x), atol=1e-12)  # couplings applied
-    assert res.iterations[1:].max() <= retargeter.config.online_max_iters
+    assert res.iterations[1:].max() <= retargeter.config.online.max_iters
     tips = [k for k, lm in enumerate(res.keypoint_names) if lm.endswith("_tip")]
     assert res.keypoint_error[:, tips].mean() < 0.05
 
@@ -367,7 +353,7 @@ def test_dexpilot_pinch_closes_the_robot_pinch() -> None:
 
 
 def test_online_reset_and_bad_input() -> None:
-    r = OnlineRetargeter("svh", mode="vector", config=RetargetConfig(hand="svh", online_time_budget_ms=None))
+    r = OnlineRetargeter("svh", mode="vector", config=RetargetConfig(hand="svh", online=OnlineConfig(time_budget_ms=None)))
     landmarks = _landmarks(5)
     a = r.retarget(landmarks[3])
     r.retarget(landmarks[4])
@@ -381,7 +367,7 @@ def test_online_reset_and_bad_input() -> None:
 
 def test_online_time_budget_stops_iterating() -> None:
     """A frame starts no new iteration past its budget: a tiny budget leaves one iteration a frame."""
-    config = RetargetConfig(hand="allegro", online_time_budget_ms=1e-6, online_tol=1e-12, online_rtol=1e-15)
+    config = RetargetConfig(hand="allegro", online=OnlineConfig(time_budget_ms=1e-6, tol=1e-12, rtol=1e-15))
     r = OnlineRetargeter("allegro", mode="position", config=config)
     res = r.retarget_sequence(_landmarks(10))
     assert np.all(res.iterations[1:] == 1)
@@ -406,3 +392,122 @@ def test_cli_writes_q_and_json(tmp_path, capsys, mode: str) -> None:
     assert summary["joint_names"] == list(_hand("adroit").all_finger_joints)
     for key in ("median_ms", "p99_ms", "mean_keypoint_error_mm"):
         assert np.isfinite(summary[key])
+
+
+# ------------------------------------------------------- redesign (issue #14)
+
+
+@pytest.mark.parametrize("name", TARGETS)
+def test_compiled_tree_matches_mujoco(name: str) -> None:
+    """The solver's compiled kinematics gives MuJoCo's keypoints and Jacobian (root frame), root slack included."""
+    hand = _hand(name)
+    slack = 0.02 if hand.mounting == "flying" else 0.0
+    kin = HandKinematics(hand, [k.site for k in hand.keypoints], root_slack=slack)
+    problem = KeypointProblem(kin, [0], [-1], [1.0], 0.0)
+    rng = np.random.default_rng(2)
+    x = rng.uniform(np.maximum(kin.lower, -1.0), np.minimum(kin.upper, 1.0))
+    pos, jac, root = problem.tree.positions_and_jacobian(x)
+    rot = problem.root_rot
+    np.testing.assert_allclose(pos, (kin.positions(x) - problem.root_pos) @ rot, atol=1e-12)
+    mj = kin.jacobian().reshape(-1, 3, kin.n_free)
+    np.testing.assert_allclose(jac, np.einsum("ji,kjn->kin", rot, mj).reshape(jac.shape), atol=1e-12)
+    body = kin.model.body(hand.root_body).id
+    np.testing.assert_allclose(root, (kin.data.xpos[body] - problem.root_pos) @ rot, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", TARGETS)
+def test_reachable_poses_retarget_to_near_zero_error(name: str) -> None:
+    """A robot's own forward-kinematics keypoints, as targets, are matched to near zero error by the solver."""
+    hand = _hand(name)
+    problem = position_problem(hand, RetargetConfig.for_hand(hand))
+    kin = problem.kin
+    rng = np.random.default_rng(4)
+    x_true = kin.clip(rng.uniform(kin.lower, kin.upper, (20, kin.n_free)) * 0.7 + 0.3 * kin.default_free())
+    sol, damping = None, DAMPING_START
+    errors = []
+    for x in x_true:  # a sequence of poses, each warm-started from the last solution
+        start = problem.cold_starts() if sol is None else [sol.x]
+        sol = problem.solve_multistart(start, problem.local_positions(x), damping=damping, max_iters=200,
+                                       tol=1e-10, rtol=1e-14)
+        damping = sol.damping
+        errors.append(np.abs(sol.positions - problem.local_positions(x)).max())
+    assert max(errors) < 1e-4, max(errors)  # 0.1 mm: the exact pose (or one with its keypoints) is found
+
+
+def test_objective_derivatives_are_what_solve_uses() -> None:
+    """evaluate() is the one objective: cost() and gradient() read it, and solve's result has its cost."""
+    hand = _hand("allegro")
+    problem = position_problem(hand, RetargetConfig.for_hand(hand, solver=SolverConfig(alpha=0.01)))
+    kin = problem.kin
+    rng = np.random.default_rng(5)
+    x_prev = kin.clip(kin.default_free() + rng.normal(0, 0.2, kin.n_free))
+    targets = problem.local_positions(kin.clip(x_prev + rng.normal(0, 0.3, kin.n_free)))
+    ev = problem.evaluate(x_prev, targets, x_prev, derivatives=True)
+    assert ev.cost == problem.cost(x_prev, targets, x_prev)
+    np.testing.assert_array_equal(2.0 * ev.half_gradient, problem.gradient(x_prev, targets, x_prev))
+    sol = problem.solve(x_prev, targets, x_prev)
+    assert sol.cost == pytest.approx(problem.cost(sol.x, targets, x_prev), rel=1e-12)
+    np.testing.assert_allclose(sol.positions, problem.local_positions(sol.x), atol=1e-15)
+    assert sol.cost < ev.cost
+
+
+def test_damping_is_passed_not_kept() -> None:
+    """solve() keeps no state between frames: the same call gives the same result; the damping goes in and out."""
+    hand = _hand("svh")
+    problem = position_problem(hand, RetargetConfig.for_hand(hand))
+    x0 = problem.kin.default_free()
+    targets = problem.local_positions(problem.kin.clip(x0 + 0.4))
+    a = problem.solve(x0, targets, x0, damping=1e-3, max_iters=3)
+    problem.solve(x0, targets * 1.1, x0, damping=1e-7, max_iters=10)  # another frame in between
+    b = problem.solve(x0, targets, x0, damping=1e-3, max_iters=3)
+    np.testing.assert_array_equal(a.x, b.x)
+    c = problem.solve(x0, targets, x0, damping=1.0, max_iters=3)  # heavier damping: shorter steps
+    assert c.cost > a.cost and 1e-7 <= a.damping <= 1e-3
+
+
+def test_nested_and_flat_config_forms_agree(tmp_path) -> None:
+    """YAML and keywords in the earlier flat form map onto the groups; the nested form round-trips."""
+    nested = RetargetConfig(
+        hand="svh", root=RootConfig(slack=0.04, slack_weight=0.3), object_clearance=ClearanceConfig(margin=0.02),
+        online=OnlineConfig(max_iters=5), keypoint_weights=KeypointWeights(overrides={"thumb_tip": 2.0}),
+    )
+    flat = RetargetConfig(hand="svh", root_slack=0.04, root_slack_weight=0.3, clearance=0.02, online_max_iters=5,
+                          weights={"thumb_tip": 2.0})
+    assert flat == nested
+    path = tmp_path / "svh.yaml"
+    path.write_text("hand: svh\nroot_slack: 0.04\nroot_slack_weight: 0.3\nclearance: 0.02\nonline_max_iters: 5\n"
+                    "weights: {thumb_tip: 2.0}\n", encoding="utf-8")
+    assert RetargetConfig.from_yaml(path) == nested
+    assert RetargetConfig.from_dict(nested.to_dict()) == nested
+    assert nested.to_dict()["root"] == {"slack": 0.04, "slack_weight": 0.3, "arm_origin": None}
+    with pytest.raises(ValueError, match=r"unknown fields \['tool'\] in 'solver'"):
+        RetargetConfig.from_dict({"hand": "svh", "solver": {"tool": 1}})
+    with pytest.raises(ValueError, match="twice"):
+        RetargetConfig.from_dict({"hand": "svh", "tol": 1e-5, "solver": {"tol": 1e-6}})
+    with pytest.raises(ValueError, match="online.max_iters' must be a whole number"):
+        RetargetConfig.from_dict({"hand": "svh", "online": {"max_iters": 2.5}})
+    with pytest.raises(ValueError, match="release"):
+        PinchConfig(threshold=0.03, release=0.02)
+
+
+def test_dexpilot_pinch_switch_has_hysteresis() -> None:
+    """A pair that started pinching stays pinched until it parts beyond the release distance, then lets go."""
+    config = RetargetConfig(hand="allegro", pinch=PinchConfig(threshold=0.03, release=0.045))
+    r = OnlineRetargeter("allegro", mode="dexpilot", config=config)
+    base = _landmarks(1)[0]
+    thumb, index = LANDMARK_NAMES.index("thumb_tip"), LANDMARK_NAMES.index("index_tip")
+    rows = r._pinch_rows
+    index_row = next(i for i, row in enumerate(rows) if r.landmarks[r._task[row]] == "index_tip")
+
+    def at(gap: float) -> bool:
+        lm = base.copy()
+        direction = (lm[thumb] - lm[index]) / np.linalg.norm(lm[thumb] - lm[index])
+        lm[thumb] = lm[index] + gap * direction
+        r.targets(lm)
+        return bool(r._pinching[index_row])
+
+    assert [at(g) for g in (0.05, 0.04, 0.02, 0.04, 0.044, 0.05, 0.04)] == [
+        False, False, True, True, True, False, False,
+    ]
+    r.reset()
+    assert not r._pinching.any()

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import copy
 import functools
+import subprocess
+import sys
 from pathlib import Path
 
 import mujoco
@@ -12,12 +14,12 @@ import numpy as np
 import pytest
 import yaml
 
+from manyhands.errors import UnknownNameError, UserError
 from manyhands.hand.skeleton import LANDMARK_NAMES
-from manyhands.robots import registry
 from manyhands.robots.base import PALM_ANGULAR_SPEED, PALM_LINEAR_SPEED, RobotHand, check_names
-from manyhands.robots.custom_hand import build_from_config, load_hand_config, register_hand_from_yaml
+from manyhands.robots.from_yaml import build_from_config, load_hand_config, register_hand_from_yaml
 from manyhands.robots.mjcf_utils import quiet_attach
-from manyhands.robots.registry import build_hand, list_hands
+from manyhands.robots.registry import build_hand, list_hands, register_hand, unregister_hand
 from manyhands.robots.shadow import SHADOW_YAML
 
 HANDS = list_hands()
@@ -321,9 +323,34 @@ def _write(tmp_path: Path, data: dict, name: str = "hand.yaml") -> Path:
 
 
 @pytest.fixture
-def private_registry(monkeypatch):
-    """Register test hands into a copy of the registry."""
-    monkeypatch.setattr(registry, "_BUILDERS", dict(registry._BUILDERS))
+def private_registry():
+    """Hands a test registers are forgotten after it."""
+    before = set(list_hands())
+    yield
+    for name in set(list_hands()) - before:
+        unregister_hand(name)
+
+
+def test_hand_modules_are_imported_only_when_their_hand_is_built():
+    code = ("import sys; from manyhands.robots.registry import build_hand, list_hands; names = list_hands(); "
+            "hands = lambda: sorted(m for m in sys.modules if m.split('.')[-1] in "
+            "('allegro', 'svh', 'adroit', 'shadow', 'xarm6', 'customized')); "
+            "print(names, hands()); build_hand('svh'); print(hands())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.splitlines()
+    assert out[0].startswith(str(HANDS)) and out[0].endswith(" []")
+    assert out[1] == "['manyhands.robots.svh']"
+
+
+def test_a_hand_that_fails_to_import_leaves_the_others_usable(private_registry):
+    register_hand("broken", "manyhands_no_such_module:build")
+    with pytest.raises(ModuleNotFoundError, match="manyhands_no_such_module"):
+        build_hand("broken")
+    assert {"allegro", "svh", "broken"} <= set(list_hands())
+    assert build_hand("svh").dof_per_finger == EXPECTED_DOF["svh"]
+    with pytest.raises(UnknownNameError, match="registered hands: .*svh"):
+        build_hand("no_such_hand")
+    with pytest.raises(UserError, match="module:function"):
+        register_hand("bad", "not an entry point")
 
 
 def test_shadow_yaml_registers_and_works(private_registry):

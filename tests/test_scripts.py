@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from manyhands.geometry import quat_to_mat
 from manyhands.hand.shape import HandShape
-from manyhands.sim.scene import quat_to_mat
+from manyhands.sim.teleop_driver import TeleopDriver
 from manyhands.teleop.scripts import TASKS, HandTarget, make_script, run_direct
 from manyhands.teleop.scripts.base import (
     MAX_WRIST_SPEED,
@@ -32,7 +33,8 @@ def _episode_targets(
     """Sample a script at ``fps`` (as the camera wrapper does) while driving the env at its own rate."""
     shape = HandShape.random(1000 + seed)
     env = make_task_env(task, shape, obj)
-    env.reset(seed=seed)
+    teleop = TeleopDriver(env)
+    teleop.reset(seed=seed)
     script = make_script(task, shape)
     script.reset(env, np.random.default_rng(seed))
     times = list(np.arange(0.0, script.duration, 1.0 / fps))
@@ -43,7 +45,7 @@ def _episode_targets(
         targets.append(target)
         # Step the env up to the next frame time with this target.
         while k * env.control_dt < t + 1.0 / fps:
-            env.step_joint_targets(target.root_target(), target.pose.ravel(), 1.0)
+            teleop.step(target.root_target(), target.pose.ravel(), 1.0)
             k += 1
     return times, targets
 

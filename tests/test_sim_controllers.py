@@ -1,21 +1,11 @@
-"""Controllers: DLS palm velocity, pose IK, the teleop low-pass filter, confidence-weighted PD."""
+"""Controllers: DLS palm velocity and its inverse, pose IK (the teleop PD: test_sim_teleop_driver.py)."""
 
 from __future__ import annotations
 
-import math
-
 import mujoco
 import numpy as np
-import pytest
 
-from manyhands.sim.controllers import (
-    ConfidenceWeightedPD,
-    LowPassFilter,
-    PalmVelocityController,
-    dls_solve,
-    lowpass_alpha,
-    solve_pose_ik,
-)
+from manyhands.sim.controllers import DampedLeastSquares, PalmVelocityController, dls_solve, solve_pose_ik
 
 
 def _arm_model() -> mujoco.MjModel:
@@ -69,36 +59,11 @@ def test_pose_ik_reaches_a_reachable_pose_and_prefers_the_start():
     np.testing.assert_allclose(data.site_xpos[site], pos, atol=1e-4)
 
 
-def test_lowpass_alpha_matches_the_paper_setting():
-    # 5 Hz cutoff at 50 Hz: alpha = dt / (dt + 1 / (2 pi fc)).
-    assert lowpass_alpha(5.0, 0.02) == pytest.approx(0.02 / (0.02 + 1 / (2 * math.pi * 5)))
-    assert lowpass_alpha(0.0, 0.02) == 1.0
-
-
-def test_lowpass_filter_passes_the_first_sample_then_smooths():
-    f = LowPassFilter(5.0, 0.02)
-    np.testing.assert_allclose(f(np.zeros(2)), 0.0)
-    y = f(np.ones(2))
-    np.testing.assert_allclose(y, f.alpha)
-    np.testing.assert_allclose(f.rate, f.alpha / 0.02)
-    for _ in range(100):
-        y = f(np.ones(2))
-    np.testing.assert_allclose(y, 1.0, atol=1e-6)
-    f.reset()
-    np.testing.assert_allclose(f(np.full(2, 3.0)), 3.0)
-
-
-def test_confidence_weighted_pd_scales_p_and_restores():
-    model = _arm_model()
-    data = mujoco.MjData(model)
-    pd = ConfidenceWeightedPD(model, np.arange(6))
-    kp = model.actuator_gainprm[:6, 0].copy()
-    pd.apply(model, data, 0.25, np.full(6, 2.0))
-    np.testing.assert_allclose(model.actuator_gainprm[:6, 0], 0.25 * kp)
-    np.testing.assert_allclose(model.actuator_biasprm[:6, 1], -0.25 * kp)
-    np.testing.assert_allclose(data.qfrc_applied[:6], pd.kd * 2.0)
-    pd.apply(model, data, 7.0, None)  # confidence is clipped to [0, 1]
-    np.testing.assert_allclose(model.actuator_gainprm[:6, 0], kp)
-    pd.restore(model, data)
-    np.testing.assert_allclose(model.actuator_gainprm[:6, 0], kp)
-    np.testing.assert_allclose(data.qfrc_applied, 0.0)
+def test_twist_for_inverts_the_damped_solve():
+    rng = np.random.default_rng(4)
+    dls = DampedLeastSquares(0.05)  # a damping large enough that ignoring it would show
+    jac = rng.normal(size=(6, 6)) + 2 * np.eye(6)
+    dq = rng.normal(size=6)
+    twist = dls.twist_for(jac, dq)
+    np.testing.assert_allclose(dls.solve(jac, twist), dq, atol=1e-10)
+    assert not np.allclose(twist, jac @ dq, atol=1e-4)  # the damping is inverted too, not just J

@@ -1,4 +1,7 @@
-"""ManyHandsEnv machinery: seeding, randomization, state, dynamics options, noise, instability, teleop, render."""
+"""ManyHandsEnv machinery: seeding, randomization, state, dynamics options, noise, instability, render.
+
+Teleoperation: test_sim_teleop_driver.py; the action mapping: test_action_codec.py.
+"""
 
 from __future__ import annotations
 
@@ -208,49 +211,6 @@ def test_unstable_simulation_truncates_without_crashing(capfd, tmp_path, monkeyp
     capfd.readouterr()  # MuJoCo printed its warning
 
 
-def test_teleop_joint_targets_with_confidence():
-    env = RelocateEnv("customized")
-    env.reset(seed=0)
-    m = env.model
-    root_pos = env.data.xpos[m.body(env.hand.root_body).id].copy()
-    fingers = env._finger_mid.copy()
-    target_pose = np.r_[root_pos + [0.05, 0.02, -0.03], 1.0, 0.0, 0.0, 0.0]
-    for _ in range(40):
-        env.step_joint_targets(target_pose, fingers, confidence=1.0)
-    np.testing.assert_allclose(env.data.xpos[m.body(env.hand.root_body).id], target_pose[:3], atol=0.005)
-    q = env.data.qpos[env._robot_qpos_ids[6:]]
-    np.testing.assert_allclose(q, np.clip(fingers, *m.jnt_range[[m.joint(n).id for n in env.hand.all_finger_joints]].T), atol=0.02)
-    # The filter: one step from rest moves the commanded target only alpha of the way.
-    env.reset(seed=0)
-    env.step_joint_targets(np.zeros(6), env._init_ctrl[env._finger_act_ids], 1.0)
-    env.step_joint_targets(np.r_[0.1, 0, 0, 0, 0, 0], env._init_ctrl[env._finger_act_ids], 1.0)
-    assert env.data.ctrl[env._root_act_ids[0]] == pytest.approx(0.1 * env._root_filter.alpha)
-    # Confidence 0: no P action on the fingers; a normal step restores the nominal gains.
-    kp = m.actuator_gainprm[env._finger_act_ids, 0].copy()
-    env.step_joint_targets(np.zeros(6), fingers, confidence=0.0)
-    assert np.all(m.actuator_gainprm[env._finger_act_ids, 0] == 0.0)
-    env.step(_zeros(env))
-    np.testing.assert_array_equal(m.actuator_gainprm[env._finger_act_ids, 0], kp)
-    assert np.all(env.data.qfrc_applied == 0.0)
-    with pytest.raises(ValueError):
-        env.step_joint_targets(np.zeros(5), fingers)
-
-
-def test_teleop_wrist_pose_with_rotation():
-    env = FlipMugEnv("customized")
-    env.reset(seed=0)
-    m = env.model
-    root = m.body(env.hand.root_body).id
-    quat = np.empty(4)
-    mujoco.mju_axisAngle2Quat(quat, np.array([1.0, 0.3, 0.2]) / np.linalg.norm([1.0, 0.3, 0.2]), 0.6)
-    pose = np.r_[env.data.xpos[root] + [0.0, 0.0, 0.05], quat]
-    for _ in range(60):
-        env.step_joint_targets(pose, env._init_ctrl[env._finger_act_ids], 1.0)
-    got = env.data.xquat[root]
-    assert abs(np.dot(got, quat)) > 0.999
-    np.testing.assert_allclose(env.data.xpos[root], pose[:3], atol=0.005)
-
-
 needs_gl = pytest.mark.skipif(
     os.environ.get("MUJOCO_GL") not in ("egl", "osmesa"), reason="needs MUJOCO_GL=egl for offscreen rendering"
 )
@@ -280,7 +240,7 @@ def test_check_env_with_rendering():
 
 @pytest.mark.parametrize("yaw", [0.0, 0.7])
 def test_wrist_targets_stay_in_the_workspace(yaw):
-    from manyhands.sim.scene import axis_angle_quat
+    from manyhands.geometry import axis_angle_quat
 
     class TurnedRelocate(RelocateEnv):
         wrist_quat = tuple(axis_angle_quat([0.0, 0.0, 1.0], yaw))

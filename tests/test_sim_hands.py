@@ -49,6 +49,12 @@ def make(task: str, hand: str) -> gym.Env:
     return _ENVS[key]
 
 
+def _hold_fingers(env) -> np.ndarray:
+    """Finger action entries that keep the finger targets where they are."""
+    codec = env.action_codec
+    return np.clip(codec.encode_fingers(env.data.ctrl[env.finger_actuator_ids]), -1.0, 1.0).astype(np.float32)
+
+
 @pytest.mark.parametrize("hand", HANDS)
 @pytest.mark.parametrize("task", sorted(TASKS))
 def test_spaces_follow_the_hand(task, hand):
@@ -100,7 +106,7 @@ def test_palm_velocity_moves_the_palm(hand, axis):
     env.reset(seed=0)
     start, _ = env.palm_pose()
     action = np.zeros(env.action_space.shape, dtype=np.float32)
-    action[6:] = env.finger_action(env.data.ctrl[env._finger_act_ids])  # hold the fingers
+    action[6:] = _hold_fingers(env)
     sign = -1.0 if axis == 2 else 1.0  # the door is ahead: move forward, or down
     action[axis] = 0.3 * sign
     for _ in range(8):
@@ -121,7 +127,7 @@ def test_palm_rotation_turns_the_palm(hand):
     env.reset(seed=0)
     _, rot0 = env.palm_pose()
     action = np.zeros(env.action_space.shape, dtype=np.float32)
-    action[6:] = env.finger_action(env.data.ctrl[env._finger_act_ids])
+    action[6:] = _hold_fingers(env)
     action[5] = 0.5  # yaw about world z at 0.785 rad/s
     for _ in range(10):
         env.step(action)

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_sim_hands import HANDS, TASKS, make
+from conftest import SIM_HANDS as HANDS
+from conftest import SIM_TASKS as TASKS
+from conftest import make_sim_env as make
 
 
 @pytest.mark.slow

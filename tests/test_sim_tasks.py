@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from manyhands.sim.scene import axis_angle_quat
+from manyhands.geometry import axis_angle_quat
 from manyhands.sim.tasks import FlipMugEnv, OpenDoorEnv, RelocateEnv, flip_mug, open_door, relocate
 
 

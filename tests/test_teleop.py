@@ -88,12 +88,24 @@ def test_study_summary_and_cli(tmp_path, capsys):
     session, _ = _session(tmp_path)
     session.calibrate()
     for seed in range(2):
-        session.run_episode(seed=seed)
+        assert not session.run_episode(seed=seed).success  # reaching down never flips the mug
+    # A third episode must succeed: the door script through the whole perception pipeline,
+    # noise-free detection (with detector noise it solved 50 of 50, docs/teleop/README.md).
+    env = gym.make("manyhands/OpenDoor-v0", hand="customized", hand_kwargs={"shape": SHAPE})
+    operator = ScriptedOperator("door", SHAPE, seed=0, config=OperatorConfig(noise=DetectorNoise.none()))
+    door = TeleopSession(env, operator, out_dir=tmp_path, env_id="manyhands/OpenDoor-v0")
+    door.calibrate()
+    opened = door.run_episode(seed=0)
+    assert opened.success and opened.stage1 and opened.stage2, opened  # unlocked, then opened
     summary = summarize(tmp_path)
-    assert summary["episodes"] == 2 and 0.0 <= summary["success_rate"] <= 1.0
-    assert summary["per_episode"][0]["duration"] == pytest.approx(200 * 0.02)
+    assert summary["episodes"] == 3 and summary["successes"] == 1
+    assert summary["success_rate"] == pytest.approx(1 / 3)
+    assert [e["success"] for e in summary["per_episode"]] == [False, False, True]
+    durations = [e["duration"] for e in summary["per_episode"]]
+    assert durations[:2] == pytest.approx([200 * 0.02] * 2)  # FlipMug: 200 steps of 20 ms
+    assert summary["demos_per_hour"] == pytest.approx(3600 / sum(durations))  # one success in that time
     assert main(["study", "summarize", str(tmp_path), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["episodes"] == 2
+    assert json.loads(capsys.readouterr().out)["successes"] == 1
 
 
 def test_replay_renders_the_recorded_states(tmp_path):

@@ -1,4 +1,4 @@
-"""Perception after detection: filters, confidence, wrist pose, calibration, tracker."""
+"""Perception after detection: confidence, wrist pose, calibration, tracker (the filters: test_filters.py)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ from manyhands.hand.limits import random_pose
 from manyhands.hand.shape import HandShape
 from manyhands.perception.calibration import Calibration, Calibrator, mean_bend
 from manyhands.perception.confidence import ShapeConsistency, calibrate_sigma
-from manyhands.perception.filters import JumpGuard, LowPassFilter, RotationLowPass, lowpass_alpha
 from manyhands.perception.synthetic import DetectorNoise, VirtualCamera, synthesize_frame
 from manyhands.perception.tracker import HandTracker
 from manyhands.perception.types import LandmarkFrame
@@ -38,39 +37,6 @@ def calibration() -> Calibration:
             break
     assert calibrator.done
     return calibrator.result
-
-
-def test_lowpass_matches_first_order_filter():
-    assert lowpass_alpha(5.0, 50.0) == pytest.approx(0.02 / (0.02 + 1 / (2 * np.pi * 5)))
-    f = LowPassFilter(5.0, 50.0)
-    f(np.zeros(3))
-    y = f(np.ones(3))
-    assert np.allclose(y, f.alpha)
-    held = f(np.array([np.nan, 1.0, 1.0]))  # a NaN entry holds that channel
-    assert held[0] == pytest.approx(f.alpha) and held[1] > f.alpha
-    with pytest.raises(ValueError):
-        LowPassFilter()(np.array([np.nan]))
-
-
-def test_rotation_lowpass_converges_and_holds_on_nan():
-    f = RotationLowPass(5.0, 50.0)
-    f(np.eye(3))
-    target = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 90 deg about z
-    first = f(target)
-    angle = np.arccos(np.clip((np.trace(first) - 1) / 2, -1, 1))
-    assert 0.2 < angle < 1.0
-    for _ in range(60):
-        out = f(target)
-    assert np.allclose(out, target, atol=1e-3)
-    assert np.allclose(f(np.full((3, 3), np.nan)), out)
-
-
-def test_jump_guard():
-    guard = JumpGuard(0.05, max_rejections=2)
-    assert guard.accept(np.zeros(3))
-    assert not guard.accept(np.array([0.2, 0, 0]))
-    assert not guard.accept(np.array([0.2, 0, 0]))
-    assert guard.accept(np.array([0.2, 0, 0]))  # it stayed there: it is real
 
 
 def test_confidence_high_on_good_frames_low_on_bad():
@@ -208,20 +174,6 @@ def test_tracker_follows_the_hand_and_holds_on_bad_frames(calibration):
     assert not held.tracking and held.confidence < 0.05 * last.confidence
     jumped = forward_kinematics(SKELETON, pose, wrist + [0.3, 0, 0])
     assert not tracker.update(synthesize_frame(jumped, camera, 2.44, rng, DetectorNoise.none())).tracking
-
-
-def test_one_euro_filter_smooths_a_still_hand_and_follows_a_fast_one():
-    from manyhands.perception.filters import OneEuroFilter
-
-    rng = np.random.default_rng(7)
-    f = OneEuroFilter(25.0, min_cutoff=1.0, beta=4.0)
-    still = [f(rng.normal(0, 0.003, 3)) for _ in range(100)]
-    assert np.std(still[20:]) < 0.45 * 0.003  # jitter cut (a fixed 1 Hz low-pass: 0.33)
-    f.reset()
-    t = np.arange(50) / 25.0
-    moving = np.stack([f(np.array([0.5 * ti, 0, 0])) for ti in t])  # 0.5 m/s
-    lag = 0.5 * t[-1] - moving[-1, 0]
-    assert lag < 0.03  # a 1 Hz low-pass would lag 8 cm behind
 
 
 def test_tracker_mirrors_a_left_hand(calibration):

@@ -170,7 +170,9 @@ def recorded(tmp_path_factory):
             session.close()
             return result.path
     session.close()
-    pytest.skip("the scripted operator solved none of 6 Relocate episodes")
+    # The scripted operator solves Relocate (48-50 of 50 per object, docs/teleop/README.md):
+    # none of 6 is a failure of the pipeline, not a reason to skip the tests below.
+    pytest.fail("the scripted operator solved none of 6 Relocate episodes")
 
 
 @pytest.fixture(scope="module")
@@ -182,7 +184,7 @@ def translated(recorded):
 
 def test_source_keypoints_follow_the_recorded_states(recorded):
     from manyhands.data.recording import read_episode
-    from manyhands.retarget.source import (
+    from manyhands.retarget.episode_keypoints import (
         RESIMULATION_TOLERANCE,
         extract_source,
         rebuild_scene,
@@ -216,7 +218,9 @@ def test_source_keypoints_follow_the_recorded_states(recorded):
 
 
 def test_replay_of_translated_demos_succeeds(translated):
-    assert any(d.success for d in translated.values()), {h: d.replay.stage1 for h, d in translated.items()}
+    # This demo (operator HandShape.random(0), seed 0) replays to success on every hand; of
+    # seeds 0-5 the SVH succeeds on 0 and 4 only, Allegro and Adroit on all six.
+    assert {hand: d.success for hand, d in translated.items()} == {"allegro": True, "svh": True, "adroit": True}
     for hand, demo in translated.items():
         assert len(demo.actions) == len(demo.replay.observations) - 1 == len(demo.replay.rewards)
         assert demo.translated.joint_torque.shape == demo.translated.qpos.shape

@@ -104,7 +104,7 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _add(args: argparse.Namespace) -> int:
-    from manyhands.robots.custom_hand import build_from_config, load_hand_config
+    from manyhands.robots.from_yaml import build_from_config, load_hand_config
 
     hand = build_from_config(load_hand_config(args.yaml))
     hand.compile()

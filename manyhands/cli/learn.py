@@ -64,11 +64,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _add_train_args(p: argparse.ArgumentParser, ablation: bool = False) -> None:
-    """Arguments shared by train and ablate; defaults None (filled from TrainConfig), so that given flags show."""
+    """Arguments shared by train and ablate; defaults None (filled from TrainConfig), so that given flags show.
+
+    All but the env's are made from the fields of TrainConfig, BCArgs and the algorithms' dataclasses
+    (:func:`manyhands.learn.options.add_options`): a new field is a new flag, its docstring the help.
+    """
     from manyhands.learn.bc import BCArgs
-    from manyhands.learn.config import ALGOS, BACKENDS, DEFAULT_ALGO, DEFAULT_ENV_ID, default
-    from manyhands.learn.dapg import DAPGArgs
-    from manyhands.learn.trpo import TRPOArgs
+    from manyhands.learn.config import ALGOS, DEFAULT_ALGO, DEFAULT_ENV_ID, TrainConfig
+    from manyhands.learn.options import add_options
 
     p.add_argument("--algo", choices=ALGOS, help=f"(default {DEFAULT_ALGO})")
     p.add_argument("--env", help=f"a registered Gymnasium id (default {DEFAULT_ENV_ID})")
@@ -80,29 +83,38 @@ def _add_train_args(p: argparse.ArgumentParser, ablation: bool = False) -> None:
     p.add_argument("--max-episode-steps", type=int, help="override the env's horizon")
     p.add_argument("--no-adroit-reward-fix", action="store_true", default=None,
                    help="keep gymnasium-robotics' Adroit v1 reward sign bug (see manyhands.learn.envs)")
-    p.add_argument("--demos", help="Minari dataset id, .npz or .h5 of observations/actions")
-    p.add_argument("--num-demos", type=int, help="use only the first N demo episodes")
-    if not ablation:
-        p.add_argument("--seed", type=int, help=f"(default {default('seed')})")
-    p.add_argument("--iterations", type=int,
-                   help=f"policy updates in all (default {default('iterations')}); with --resume a new total")
-    p.add_argument("--trajectories-per-iter", type=int, help=f"(default {default('trajectories_per_iter')})")
-    p.add_argument("--workers", type=int, help="rollout processes (default: one per CPU core)")
-    p.add_argument("--backend", choices=BACKENDS, help=f"(default {default('backend')})")
-    p.add_argument("--address", help="Ray cluster address (ray backend)")
-    p.add_argument("--checkpoint-every", type=int, help=f"(default {default('checkpoint_every')})")
-    p.add_argument("--bc-epochs", type=int, help=f"(default {BCArgs.epochs})")
-    p.add_argument("--lambda0", type=float, help=f"DAPG demo weight (default {DAPGArgs.lambda0})")
-    p.add_argument("--lambda1", type=float, help=f"DAPG demo weight decay (default {DAPGArgs.lambda1})")
-    p.add_argument("--step-size", type=float, help=f"NPG normalized step (dapg, npg; default {DAPGArgs.step_size})")
-    p.add_argument("--max-kl", type=float, help=f"TRPO trust region (default {TRPOArgs.max_kl})")
+    add_options(p, TrainConfig, exclude=_not_flags(ablation))
+    add_options(p.add_argument_group("behaviour cloning (the warm start of dapg and bc)"), BCArgs, prefix="bc")
+    group = p.add_argument_group("the algorithm (bc uses only --gamma and the --vf-* value fit)")
+    for cls, used_by in _algo_classes():
+        add_options(group, cls, exclude=used_by.keys() - {n for n, a in used_by.items() if a[0] is cls},
+                    note={n: f"({', '.join(a[1])} only)" for n, a in used_by.items() if len(a[1]) == 1})
     p.add_argument("--out", type=Path, required=True, help="run directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 _MISSING = object()
-# Flags that set the field of the same name in NPGArgs / TRPOArgs / DAPGArgs (where the algorithm has it).
-_ALGO_FLAGS = ("lambda0", "lambda1", "step_size", "max_kl")
+
+
+def _not_flags(ablation: bool = False) -> tuple[str, ...]:
+    """TrainConfig fields without a flag of their own (ablate sets seed and label per condition)."""
+    return ("algo", "env", "out", *(("seed", "label") if ablation else ()))
+
+
+def _algo_classes() -> list[tuple[type, dict[str, tuple[type, tuple[str, ...]]]]]:
+    """Each algorithm dataclass, with every algorithm field -> (the first class that has it, the algos using it)."""
+    from dataclasses import fields as dc_fields
+
+    from manyhands.learn.config import ARGS_CLASS
+
+    classes = list(dict.fromkeys(ARGS_CLASS.values()))
+    used_by: dict[str, tuple[type, tuple[str, ...]]] = {}
+    for cls in classes:
+        for f in dc_fields(cls):
+            if f.name not in used_by:
+                algos = tuple(a for a in ARGS_CLASS if a != "bc" and f.name in {g.name for g in dc_fields(ARGS_CLASS[a])})
+                used_by[f.name] = (cls, algos)
+    return [(cls, used_by) for cls in classes]
 
 
 def _env_kwargs(text: str | None) -> dict:
@@ -120,11 +132,23 @@ def _env_kwargs(text: str | None) -> dict:
     return kwargs
 
 
+def _algo_flags(args: argparse.Namespace) -> dict:
+    """The algorithm fields given on the command line (of any algorithm), by field name."""
+    from manyhands.learn.options import given_fields
+
+    given: dict = {}
+    for cls, _ in _algo_classes():
+        given.update(given_fields(args, cls))
+    return given
+
+
 def _config_from_args(args: argparse.Namespace, seed: int | None):
-    """A TrainConfig from the parsed arguments; flags not given take TrainConfig's defaults."""
+    """A TrainConfig from the parsed arguments; flags not given take the dataclasses' defaults."""
+    from manyhands.errors import UserError
     from manyhands.learn.bc import BCArgs
-    from manyhands.learn.config import ARGS_CLASS, DEFAULT_ALGO, DEFAULT_ENV_ID, TrainConfig, default
+    from manyhands.learn.config import ARGS_CLASS, DEFAULT_ALGO, DEFAULT_ENV_ID, TrainConfig
     from manyhands.learn.envs import EnvSpec
+    from manyhands.learn.options import flag, given_fields
 
     kwargs = _env_kwargs(args.env_kwargs)
     if args.object:
@@ -134,29 +158,29 @@ def _config_from_args(args: argparse.Namespace, seed: int | None):
     spec = EnvSpec(args.env or DEFAULT_ENV_ID, kwargs, args.max_episode_steps, not args.no_adroit_reward_fix)
     algo = args.algo or DEFAULT_ALGO
     args_class = ARGS_CLASS[algo]
-    names = {f.name for f in fields(args_class)}
-    given = {flag: getattr(args, flag) for flag in _ALGO_FLAGS if getattr(args, flag) is not None}
-    algo_args = args_class(**{k: v for k, v in given.items() if k in names})
-    values = {name: getattr(args, name) for name in ("num_demos", "iterations", "trajectories_per_iter", "workers",
-                                                       "backend", "address", "checkpoint_every")}
-    bc = BCArgs() if args.bc_epochs is None else BCArgs(epochs=args.bc_epochs)
-    return TrainConfig(
-        algo=algo, env=spec, out=args.out, demos=args.demos, seed=default("seed") if seed is None else seed, bc=bc,
-        algo_args=algo_args, **{k: (default(k) if v is None else v) for k, v in values.items()},
-    )
+    algo_given = _algo_flags(args)
+    foreign = [name for name in algo_given if name not in {f.name for f in fields(args_class)}]
+    if foreign:
+        raise UserError(f"{', '.join(flag('', n) for n in foreign)}: not a setting of --algo {algo}")
+    values = given_fields(args, TrainConfig, names=[f.name for f in fields(TrainConfig)
+                                                    if f.name not in _not_flags()])
+    if seed is not None:
+        values["seed"] = seed
+    return TrainConfig(algo=algo, env=spec, out=args.out, bc=BCArgs(**given_fields(args, BCArgs, prefix="bc")),
+                       algo_args=args_class(**algo_given), **values)
 
 
 def _flag_values(config) -> dict:
-    """What each train flag stands for in a TrainConfig (None where the config has no such value)."""
+    """What each train flag stands for in a TrainConfig (None where the config has no such value), by dest."""
+    from manyhands.learn.options import option_values
+
     env = config.env
     values = {"algo": config.algo, "env": env.env_id, "object": env.kwargs.get("object"),
               "hand": env.kwargs.get("hand"), "max_episode_steps": env.max_episode_steps,
-              "no_adroit_reward_fix": not env.fix_adroit_reward, "demos": config.demos,
-              "num_demos": config.num_demos, "seed": config.seed, "iterations": config.iterations,
-              "trajectories_per_iter": config.trajectories_per_iter, "workers": config.workers,
-              "backend": config.backend, "address": config.address, "checkpoint_every": config.checkpoint_every,
-              "bc_epochs": config.bc.epochs}
-    values.update({flag: getattr(config.algo_args, flag, None) for flag in _ALGO_FLAGS})
+              "no_adroit_reward_fix": not env.fix_adroit_reward}
+    values.update({k: v for k, v in option_values(config).items() if k not in (*_not_flags(), "bc", "algo_args")})
+    values.update(option_values(config.bc, prefix="bc"))
+    values.update({name: getattr(config.algo_args, name, None) for name in _algo_classes()[0][1]})
     return values
 
 
@@ -172,6 +196,7 @@ def _resume_config(args: argparse.Namespace):
         given = getattr(args, flag, None)
         if given is None or flag in RESUMABLE:
             continue
+        given = tuple(given) if isinstance(given, list) else given  # nargs="+" (--hidden)
         same = given == value or (flag == "demos" and value is not None
                                   and Path(given).resolve() == Path(value).resolve())
         if not same:

@@ -4,41 +4,63 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import sys
+from typing import NamedTuple
 
 from manyhands.errors import UserError
 
-# Command groups, each a module with ``register(subparsers)``; a group whose
-# optional dependencies are missing is left out rather than breaking the CLI.
+
+class Group(NamedTuple):
+    """A command group: a module with ``register(subparsers)``, and the optional packages it needs."""
+
+    module: str
+    needs: tuple[str, ...] = ()
+    """importable names of optional dependencies (an extra of pyproject.toml)"""
+    extra: str = ""
+    """the extra that installs them"""
+    commands: str = ""
+    """the commands the group adds (for the note when it is left out)"""
+
+
+# A group whose optional dependency is not installed is left out, with a note in --help
+# saying what to install. Any other import error -- a manyhands module missing or broken,
+# or a required dependency -- is a broken installation and is raised, never hidden.
 GROUPS = (
-    "manyhands.cli.hands",
-    "manyhands.cli.envs",
-    "manyhands.cli.models",
-    "manyhands.cli.teleop",
-    "manyhands.cli.perception",
-    "manyhands.cli.demo",
-    "manyhands.cli.translate",
-    "manyhands.cli.serve",
-    "manyhands.cli.retarget",
-    "manyhands.cli.learn",
+    Group("manyhands.cli.hands"),
+    Group("manyhands.cli.envs"),
+    Group("manyhands.cli.models"),
+    Group("manyhands.cli.teleop"),
+    Group("manyhands.cli.perception"),
+    Group("manyhands.cli.demo"),
+    Group("manyhands.cli.translate"),
+    Group("manyhands.cli.serve"),
+    Group("manyhands.cli.retarget"),
+    Group("manyhands.cli.learn", ("torch",), "learn", "train, eval, report, ablate"),
 )
 
 
+def installed(name: str) -> bool:
+    """Whether the top-level package ``name`` can be imported (without importing it)."""
+    return importlib.util.find_spec(name) is not None
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser with every command group registered."""
+    """The full argument parser with every command group whose optional dependencies are installed."""
     parser = argparse.ArgumentParser(
         prog="manyhands", description="Teleoperate once with your own hand, train many robot hands."
     )
     parser.add_argument("--debug", action="store_true", help="show the traceback of an input error, too")
     subparsers = parser.add_subparsers(dest="command", required=True)
-    for module_name in GROUPS:
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name and exc.name.startswith("manyhands"):
-                continue
-            raise
-        module.register(subparsers)
+    left_out = []
+    for group in GROUPS:
+        absent = [name for name in group.needs if not installed(name)]
+        if absent:
+            left_out.append(f"{group.commands} need {', '.join(absent)}: pip install 'manyhands[{group.extra}]'")
+            continue
+        importlib.import_module(group.module).register(subparsers)
+    if left_out:
+        parser.epilog = "not available: " + "; ".join(left_out)
     return parser
 
 

@@ -58,7 +58,7 @@ def _retarget(args: argparse.Namespace) -> int:
     from manyhands.hand.landmark_array import load_landmark_array
     from manyhands.retarget.config import RetargetConfig
     from manyhands.retarget.online import OnlineRetargeter
-    from manyhands.retarget.optimizer import retarget_trajectory
+    from manyhands.retarget.trajectory import retarget_trajectory
     from manyhands.robots.registry import build_hand
 
     if args.out.is_dir():

@@ -80,7 +80,8 @@ class RowAppender:
     Every later row must carry the same names with the same shapes; values are
     cast to the dtype of the first row (python floats are float64, ints int64).
     A full buffer is written one dataset per later ``append`` (a dozen datasets at
-    once take 4-6 ms, a live loop's whole budget for one frame); ``flush`` writes
+    once would take a live loop's whole budget for one frame,
+    docs/teleop/README.md#episode-files-runs-and-crashes); ``flush`` writes
     everything. Until then the datasets may differ in length by up to one buffer.
     """
 

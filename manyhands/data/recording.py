@@ -255,8 +255,9 @@ class EpisodeWriter:
         for name, a in copies.items():  # all fields or none: a refused step leaves the buffer as it was
             self._buffer[name].append(a)
         self._n_steps += 1
-        # One write of raw bytes twice a second (0.3-0.9 ms with the stacking, against 1-5 ms for
-        # HDF5 writes on the frame path): a hard kill loses at most the steps since the last one.
+        # One write of raw bytes twice a second (cheaper than HDF5 writes on the frame path,
+        # docs/teleop/README.md#episode-files-runs-and-crashes): a hard kill loses at most the
+        # steps since the last one.
         if time.monotonic() - self._logged_at >= FLUSH_SECONDS:
             self.flush()
 

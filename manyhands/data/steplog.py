@@ -2,7 +2,8 @@
 
 An HDF5 file that is open for writing when its process dies is usually unreadable
 (its metadata is in the library's cache), and writing HDF5 datasets on a live
-loop's frame path costs 0.3-2 ms a write. A recorder therefore appends its rows to
+loop's frame path costs too much of a frame (docs/teleop/README.md#episode-files-runs-and-crashes).
+A recorder therefore appends its rows to
 this log, twice a second, with one ``os.write`` of raw bytes (no library
 state: what the kernel has is the file, whatever kills the process), and builds
 the HDF5 datasets from it when the recording ends.

@@ -24,12 +24,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from manyhands.errors import UserError
 from manyhands.hand.chain_solver import chain_landmarks, solve_chains
 from manyhands.hand.limits import PASSIVE_SIGMA, POSE_LOWER, POSE_UPPER
+from manyhands.hand.palm import PALM_LANDMARKS, kabsch, model_palm
 from manyhands.hand.shape import N_SHAPE, SHAPE_BASIS, SHAPE_MEAN, HandShape, RestSkeleton, rest_skeleton
 from manyhands.hand.skeleton import (
     BASE_LANDMARKS,
@@ -40,8 +40,6 @@ from manyhands.hand.skeleton import (
     WRIST,
 )
 
-# The rigid palm: wrist, thumb CMC, index..little MCP.
-PALM_LANDMARKS: tuple[int, ...] = (WRIST,) + BASE_LANDMARKS
 _FINGER_IDX = np.array(FINGER_LANDMARKS)  # (5, 4) landmark indices, base to tip
 
 # Pose-invariant distances reported per bone: 15 phalanges, wrist to each base
@@ -67,46 +65,6 @@ def _as_skeleton(shape: HandShape | RestSkeleton | np.ndarray) -> RestSkeleton:
     if isinstance(shape, HandShape):
         return shape.rest_skeleton()
     return rest_skeleton(np.asarray(shape, dtype=float))
-
-
-def _model_palm(skeleton: RestSkeleton) -> np.ndarray:
-    """(6, 3) palm points of the model in the wrist frame."""
-    return np.vstack([np.zeros(3), skeleton.base_offsets])
-
-
-def _kabsch(model: np.ndarray, observed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rigid fit observed (N, K, 3) ~ R @ model (K, 3) + t: returns R (N, 3, 3), t (N, 3)."""
-    return _kabsch_frames(_dense(model), _dense(observed))
-
-
-@numba.njit(cache=True)
-def _kabsch_frames(model, observed):
-    """Compiled :func:`_kabsch` (the live loop aligns one palm a frame; numpy's per-call cost dominated)."""
-    n, k = observed.shape[0], observed.shape[1]
-    mc = np.zeros(3)
-    for p in range(k):
-        mc += model[p]
-    mc /= k
-    rot = np.empty((n, 3, 3))
-    trans = np.empty((n, 3))
-    for f in range(n):
-        oc = np.zeros(3)
-        for p in range(k):
-            oc += observed[f, p]
-        oc /= k
-        cov = np.zeros((3, 3))
-        for p in range(k):
-            for i in range(3):
-                for j in range(3):
-                    cov[i, j] += (model[p, i] - mc[i]) * (observed[f, p, j] - oc[j])
-        u, _, vt = np.linalg.svd(cov)
-        v = vt.T.copy()
-        # A reflection would fit a mirrored hand: force a proper rotation.
-        if np.linalg.det(v @ u.T) < 0:
-            v[:, 2] *= -1.0
-        rot[f] = v @ u.T
-        trans[f] = oc - rot[f] @ mc
-    return rot, trans
 
 
 def _bone_lengths(keypoints: np.ndarray, bones: tuple[tuple[int, int], ...]) -> np.ndarray:
@@ -185,8 +143,8 @@ def fit_shape(
     kp_u, w_u = kp[idx], w[idx]
 
     # Per-frame features; palms brought into the mean model's wrist frame.
-    ref_palm = _model_palm(rest_skeleton(np.zeros(N_SHAPE)))
-    rot, trans = _kabsch(ref_palm, kp_u[:, PALM_LANDMARKS])
+    ref_palm = model_palm(rest_skeleton(np.zeros(N_SHAPE)))
+    rot, trans = kabsch(ref_palm, kp_u[:, PALM_LANDMARKS])
     palm = np.einsum("nki,nij->nkj", kp_u[:, PALM_LANDMARKS] - trans[:, None, :], rot)
     lengths = _bone_lengths(kp_u, _PHALANGES)
     features = np.concatenate([lengths, palm.reshape(len(idx), -1)], axis=1)
@@ -221,13 +179,13 @@ def fit_shape(
 
 
 def _features_of(skeleton: RestSkeleton) -> np.ndarray:
-    return np.concatenate([skeleton.segment_lengths.ravel(), _model_palm(skeleton).ravel()])
+    return np.concatenate([skeleton.segment_lengths.ravel(), model_palm(skeleton).ravel()])
 
 
 def _align_palm_features(observed: np.ndarray, model: np.ndarray) -> np.ndarray:
     """Observed features with their palm rigidly moved onto the model's palm."""
-    obs_palm, model_palm = observed[15:].reshape(6, 3), model[15:].reshape(6, 3)
-    rot, trans = _kabsch(obs_palm, model_palm[None])
+    obs_palm, ref_palm = observed[15:].reshape(6, 3), model[15:].reshape(6, 3)
+    rot, trans = kabsch(obs_palm, ref_palm[None])
     out = observed.copy()
     out[15:] = (obs_palm @ rot[0].T + trans[0]).ravel()
     return out
@@ -499,7 +457,7 @@ def fit_pose(
     if idx.size:
         obs = kp[idx]
         n = idx.size
-        rot, trans = _kabsch(_model_palm(skeleton), obs[:, PALM_LANDMARKS])
+        rot, trans = kabsch(model_palm(skeleton), obs[:, PALM_LANDMARKS])
         local = np.einsum("nki,nij->nkj", obs - trans[:, None, :], rot)  # wrist frame
         prior = _prior_weights(keypoint_sigma, prior_scale)
 

@@ -40,7 +40,8 @@ from manyhands.errors import UserError
 from manyhands.files import fsync_path
 
 if TYPE_CHECKING:
-    from manyhands.learn.npg import NPG
+    from manyhands.learn.policies import GaussianMLPPolicy
+    from manyhands.learn.value_fit import ValueFit
 
 NEWEST, PREVIOUS, PARTIAL = "checkpoint", "checkpoint.prev", "checkpoint.tmp"
 LEGACY = "checkpoint.old"  # left by an interrupted swap of the one-folder layout (before manifests)
@@ -78,14 +79,14 @@ def has_checkpoint(run_dir: Path) -> bool:
     return any((Path(run_dir) / name).is_dir() for name in (NEWEST, PREVIOUS, LEGACY))
 
 
-def save_checkpoint(run_dir: Path, algo: NPG, state: dict[str, Any]) -> Path:
+def save_checkpoint(run_dir: Path, policy: GaussianMLPPolicy, value_fit: ValueFit, state: dict[str, Any]) -> Path:
     """Write a checkpoint of the networks, the value optimizer and ``state``; keep the previous good one."""
     run_dir = Path(run_dir)
     tmp, newest, previous = run_dir / PARTIAL, run_dir / NEWEST, run_dir / PREVIOUS
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
-    blobs = {"policy.pt": _torch_bytes(algo.policy.state_dict()), "value.pt": _torch_bytes(algo.value.state_dict()),
-             "value_optim.pt": _torch_bytes(algo.value_optimizer.state_dict()),
+    blobs = {"policy.pt": _torch_bytes(policy.state_dict()), "value.pt": _torch_bytes(value_fit.value.state_dict()),
+             "value_optim.pt": _torch_bytes(value_fit.optimizer.state_dict()),
              "state.json": json.dumps(state, indent=1).encode()}
     for name, data in blobs.items():
         _write(tmp / name, data)
@@ -235,20 +236,20 @@ def load_first_good(run_dir: Path, names: tuple[str, ...], use: Callable[[dict[s
     raise UserError(f"{run_dir}: no usable checkpoint: {'; '.join(problems)}")
 
 
-def load_checkpoint(run_dir: Path, algo: NPG) -> dict[str, Any]:
+def load_checkpoint(run_dir: Path, policy: GaussianMLPPolicy, value_fit: ValueFit) -> dict[str, Any]:
     """Restore networks and value optimizer from the newest good checkpoint; returns its state.json."""
 
     def use(contents: dict[str, Any]) -> None:
         state = contents["state.json"]
         if not isinstance(state.get("env_steps"), int) or not isinstance(state.get("wall_time"), (int, float)):
             raise CheckpointError("state.json lacks env_steps or wall_time")
-        check_fits(algo.policy, contents["policy.pt"], "policy.pt")
-        check_fits(algo.value, contents["value.pt"], "value.pt")
+        check_fits(policy, contents["policy.pt"], "policy.pt")
+        check_fits(value_fit.value, contents["value.pt"], "value.pt")
         try:  # validates the parameter groups before it changes anything
-            algo.value_optimizer.load_state_dict(contents["value_optim.pt"])
+            value_fit.optimizer.load_state_dict(contents["value_optim.pt"])
         except (ValueError, KeyError, TypeError, RuntimeError) as exc:
             raise CheckpointError(f"value_optim.pt does not fit the optimizer ({exc})") from None
-        algo.policy.load_state_dict(contents["policy.pt"])
-        algo.value.load_state_dict(contents["value.pt"])
+        policy.load_state_dict(contents["policy.pt"])
+        value_fit.value.load_state_dict(contents["value.pt"])
 
     return load_first_good(run_dir, FILES, use, "resuming after {iteration} iterations")["state.json"]

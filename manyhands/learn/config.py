@@ -1,11 +1,18 @@
 """The configuration of one training run (:class:`TrainConfig`) and its ``config.json``.
 
-:class:`TrainConfig` is the single source of defaults (the CLI's flags default to
-None and take them from here) and checks every field's type and range when built,
-so a ``config.json`` edited by hand -- or brought from elsewhere -- is refused with
-one line naming the file and the field. Its env id must be a registered Gymnasium id
-(:func:`manyhands.sim.registration.resolve_env_id`): a ``module:Env`` id would make
-``gymnasium.make`` import that module, i.e. run code named by the run folder.
+:class:`TrainConfig` is the single source of defaults: the CLI's flags are made from
+its fields (and those of the algorithm dataclasses) by :mod:`manyhands.learn.options`,
+default to None and take their values from here. Every field's type and range is
+checked when the config is built, so a ``config.json`` edited by hand -- or brought
+from elsewhere -- is refused with one line naming the file and the field. Its env id
+must be a registered Gymnasium id (:func:`manyhands.sim.registration.resolve_env_id`):
+a ``module:Env`` id would make ``gymnasium.make`` import that module, i.e. run code
+named by the run folder.
+
+``config.json`` is :func:`~manyhands.learn.options.to_plain` of the config (``asdict``)
+plus ``format`` and, for readers, ``task``, ``hand`` and ``run_name``. Files of format
+1 (no ``format`` key, written before the fields of format 2 existed) still load: a
+field they lack takes its default, which is what those runs used.
 """
 
 from __future__ import annotations
@@ -13,27 +20,36 @@ from __future__ import annotations
 import json
 import numbers
 import os
-from dataclasses import MISSING, asdict, dataclass, field, fields
+import typing
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from manyhands.errors import UserError
 from manyhands.learn.bc import BCArgs
 from manyhands.learn.dapg import DAPGArgs
 from manyhands.learn.envs import EnvSpec
 from manyhands.learn.npg import NPGArgs
+from manyhands.learn.options import from_plain, to_plain
+from manyhands.learn.policies import INIT_LOG_STD
 from manyhands.learn.trpo import TRPOArgs
 
-ALGOS = ("dapg", "trpo", "npg", "bc")
+Algo = Literal["dapg", "trpo", "npg", "bc"]
+Backend = Literal["local", "ray"]
+ALGOS: tuple[str, ...] = typing.get_args(Algo)
+BACKENDS: tuple[str, ...] = typing.get_args(Backend)
+# The hyper-parameters of each algorithm; bc uses only the value fit's (gamma, vf_*) of NPGArgs.
 ARGS_CLASS = {"dapg": DAPGArgs, "trpo": TRPOArgs, "npg": NPGArgs, "bc": NPGArgs}
-BACKENDS = ("local", "ray")
 DEFAULT_ALGO = "dapg"
 DEFAULT_ENV_ID = "manyhands/Relocate-v0"
 # Fields that ``--resume`` may change: they do not alter the numbers computed (rollouts
 # depend only on (seed, iteration), whatever the workers or backend), or, for
 # ``iterations``, only how long the run goes on. Every other field must match.
 RESUMABLE = ("iterations", "workers", "backend", "address", "checkpoint_every")
+CONFIG_FORMAT = 2  # 2: "format" written, init_log_std, bc.log_std and algo_args.demo_weight added
 _DERIVED = ("task", "hand", "run_name")  # written by to_dict for readers, recomputed on load
+# Present in every config.json ever written; refused when absent rather than defaulted.
+_REQUIRED = ("algo", "env", "seed", "iterations", "trajectories_per_iter")
 
 
 def _integer(name: str, value: Any, minimum: int, optional: bool = False) -> int | None:
@@ -56,63 +72,32 @@ def _text(name: str, value: Any, optional: bool = False) -> str | None:
     return value
 
 
-def args_from_dict(cls: type, data: Any, name: str) -> Any:
-    """A dataclass of plain numbers (BCArgs, NPGArgs...) from a dict, each field's type checked."""
-    if not isinstance(data, dict):
-        raise UserError(f"{name} must be an object of {cls.__name__} fields, got {data!r}")
-    known = {f.name: f for f in fields(cls)}
-    unknown = sorted(set(data) - set(known))
-    if unknown:
-        raise UserError(f"{name}: {', '.join(map(repr, unknown))} not a field of {cls.__name__}")
-    for key, value in data.items():
-        kind = known[key].type  # a string under ``from __future__ import annotations``
-        ok = (isinstance(value, bool) if kind == "bool" else
-              isinstance(value, numbers.Integral) and not isinstance(value, bool) if kind == "int" else
-              isinstance(value, numbers.Real) and not isinstance(value, bool) if kind == "float" else True)
-        if not ok:
-            raise UserError(f"{name}.{key} must be {'a number' if kind == 'float' else f'an {kind}'}, got {value!r}")
-    try:
-        return cls(**data)
-    except UserError as exc:
-        raise UserError(f"{name}: {exc}") from None
-
-
-def default(name: str) -> Any:
-    """The default of a :class:`TrainConfig` field (the CLI's defaults come from here)."""
-    f = next(f for f in fields(TrainConfig) if f.name == name)
-    if f.default is not MISSING:
-        return f.default
-    if f.default_factory is not MISSING:
-        return f.default_factory()
-    raise KeyError(f"{name} has no default")
-
-
 @dataclass
 class TrainConfig:
     """One training run."""
 
-    algo: str
+    algo: Algo
     """dapg | trpo | npg | bc"""
     env: EnvSpec
     """the environment"""
     out: Path
     """run directory"""
     demos: str | None = None
-    """demonstrations (Minari id, .npz or .h5); required by dapg and bc"""
+    """demonstrations: a Minari dataset id, or an .npz or .h5 of observations and actions (dapg and bc need them)"""
     num_demos: int | None = None
-    """use only the first N demo episodes (None: all)"""
+    """use only the first N demo episodes (none: all)"""
     seed: int = 0
     """seed of the network initialisation, rollouts and value fit"""
     iterations: int = 100
-    """policy updates"""
+    """policy updates in all; with --resume a new total, to continue longer"""
     trajectories_per_iter: int = 200
-    """episodes sampled per update (mjrl: 200)"""
+    """episodes sampled per update (mjrl's number)"""
     workers: int | None = None
-    """rollout workers (None: one per CPU core)"""
-    backend: str = "local"
-    """local (process pool) | ray"""
+    """rollout processes (none: one per CPU core)"""
+    backend: Backend = "local"
+    """where rollouts run: local (a process pool) or ray"""
     address: str | None = None
-    """Ray cluster address (ray backend only; None starts a local instance)"""
+    """Ray cluster address (ray backend only; none starts a local instance)"""
     checkpoint_every: int = 5
     """iterations between checkpoints"""
     bc: BCArgs = field(default_factory=BCArgs)
@@ -120,7 +105,9 @@ class TrainConfig:
     algo_args: NPGArgs = field(default_factory=NPGArgs)
     """NPGArgs / TRPOArgs / DAPGArgs of the algorithm"""
     hidden: tuple[int, ...] = (32, 32)
-    """hidden sizes of the policy and the value MLPs"""
+    """hidden layer widths of the policy and the value MLPs (mjrl's sizes)"""
+    init_log_std: float = INIT_LOG_STD
+    """log std of the policy's exploration noise at the start (the paper's -0.5, std ~0.6)"""
     label: str = ""
     """free-form condition name for reports (ablations set it)"""
 
@@ -150,6 +137,9 @@ class TrainConfig:
         if isinstance(self.hidden, (str, bytes)) or not hasattr(self.hidden, "__iter__"):
             raise UserError(f"hidden must be a list of layer widths, got {self.hidden!r}")
         self.hidden = tuple(_integer("hidden (each width)", w, 1) for w in self.hidden)
+        if (isinstance(self.init_log_std, bool) or not isinstance(self.init_log_std, numbers.Real)
+                or not -20 <= self.init_log_std <= 5):
+            raise UserError(f"init_log_std must be a number in [-20, 5], got {self.init_log_std!r}")
         self.label = _text("label", self.label)
 
     @property
@@ -170,15 +160,9 @@ class TrainConfig:
         return f"{self.task}__{self.hand}__{self.algo}__{self.seed}"
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form."""
-        return {
-            "algo": self.algo, "env": self.env.to_dict(), "out": str(self.out), "demos": self.demos,
-            "num_demos": self.num_demos, "seed": self.seed, "iterations": self.iterations,
-            "trajectories_per_iter": self.trajectories_per_iter, "workers": self.workers,
-            "backend": self.backend, "address": self.address, "checkpoint_every": self.checkpoint_every,
-            "bc": asdict(self.bc), "algo_args": asdict(self.algo_args), "hidden": list(self.hidden),
-            "label": self.label, "task": self.task, "hand": self.hand, "run_name": self.run_name,
-        }
+        """JSON-ready form: ``asdict`` plus the format and the derived names."""
+        return {"format": CONFIG_FORMAT, **to_plain(self), "task": self.task, "hand": self.hand,
+                "run_name": self.run_name}
 
     @classmethod
     def from_dict(cls, data: Any, source: str = "config") -> TrainConfig:
@@ -186,30 +170,19 @@ class TrainConfig:
         try:
             if not isinstance(data, dict):
                 raise UserError(f"must be a JSON object, got {type(data).__name__}")
-            known = {f.name for f in fields(cls)} | set(_DERIVED)
-            unknown = sorted(set(data) - known)
-            if unknown:
-                raise UserError(f"unknown field(s) {', '.join(map(repr, unknown))}")
-            missing = [k for k in ("algo", "env", "seed", "iterations", "trajectories_per_iter") if k not in data]
+            version = data.get("format", 1)
+            if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= CONFIG_FORMAT:
+                raise UserError(f"format {version!r} is not one this manyhands reads (1 to {CONFIG_FORMAT}); "
+                                "a newer version may have written it")
+            body = {k: v for k, v in data.items() if k not in _DERIVED and k != "format"}
+            missing = [k for k in _REQUIRED if k not in body]
             if missing:
                 raise UserError(f"missing field(s) {', '.join(missing)}")
-            algo = data["algo"]
+            algo = body["algo"]
             if algo not in ALGOS:
                 raise UserError(f"algo: unknown algorithm {algo!r} (choose from {', '.join(ALGOS)})")
-            try:
-                env = EnvSpec.from_dict(data["env"])
-            except UserError as exc:
-                raise UserError(f"env: {exc}") from None
-            return cls(
-                algo=algo, env=env, out=Path(_text("out", data.get("out", ".")) or "."), demos=data.get("demos"),
-                num_demos=data.get("num_demos"), seed=data["seed"], iterations=data["iterations"],
-                trajectories_per_iter=data["trajectories_per_iter"], workers=data.get("workers"),
-                backend=data.get("backend", "local"), address=data.get("address"),
-                checkpoint_every=data.get("checkpoint_every", default("checkpoint_every")),
-                bc=args_from_dict(BCArgs, data.get("bc", {}), "bc"),
-                algo_args=args_from_dict(ARGS_CLASS[algo], data.get("algo_args", {}), "algo_args"),
-                hidden=data.get("hidden", default("hidden")), label=data.get("label", ""),
-            )
+            body.setdefault("out", ".")
+            return from_plain(cls, body, overrides={"algo_args": ARGS_CLASS[algo]})
         except UserError as exc:
             raise UserError(f"{source}: {exc}") from None
 

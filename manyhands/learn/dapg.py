@@ -5,7 +5,11 @@ The paper's gradient is
     g_aug = sum_{(s,a) ~ pi} grad log pi(a|s) A(s,a)
           + sum_{(s,a) ~ demos} grad log pi(a|s) lambda0 lambda1^k max_{(s',a') ~ pi} A(s',a')
 
-at iteration k. DAPG changes nothing of NPG's update: :meth:`DAPG.build_batch`
+at iteration k. The ``max A`` factor is the paper's; mjrl's DAPG code leaves it out
+(its demo term weighs ``lambda0 lambda1^k`` against advantages normalized to unit
+std). ``DAPGArgs.demo_weight`` picks one: ``paper`` (the default) or ``mjrl``.
+
+DAPG changes nothing of NPG's update: :meth:`DAPG.build_batch`
 adds the demonstrations as the batch's extra log-likelihood term with that
 weight, and :meth:`NPG.update_policy` follows it (the Fisher matrix is still
 estimated on the policy's own states). Training starts from behaviour cloning
@@ -16,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 import torch
@@ -31,19 +36,25 @@ class DAPGArgs(NPGArgs):
     """Hyper-parameters of DAPG (NPG's, plus the demo weight schedule)."""
 
     lambda0: float = 0.1
-    """initial weight of the demo term, relative to the largest advantage"""
+    """initial weight of the demo term (see --demo-weight for what it multiplies)"""
     lambda1: float = 0.95
     """per-iteration decay of the demo weight (the demos fade out as RL takes over)"""
+    demo_weight: Literal["paper", "mjrl"] = "paper"
+    """weight of each demo sample at iteration k: paper, lambda0 lambda1^k max A (the paper's formula); \
+mjrl, lambda0 lambda1^k (mjrl's code, against advantages of unit std)"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.lambda0 < 0 or not 0 < self.lambda1 <= 1:
             raise UserError(f"lambda0 must be >= 0 and lambda1 in (0, 1], got {self.lambda0}, {self.lambda1}")
+        if self.demo_weight not in ("paper", "mjrl"):
+            raise UserError(f"demo_weight must be paper or mjrl, got {self.demo_weight!r}")
 
 
-def demo_weight(lambda0: float, lambda1: float, iteration: int, advantages: torch.Tensor) -> float:
-    """The weight lambda0 * lambda1^k * max A of every demonstration sample at iteration k."""
-    return lambda0 * lambda1**iteration * float(advantages.max())
+def demo_weight(args: DAPGArgs, iteration: int, advantages: torch.Tensor) -> float:
+    """The weight of every demonstration sample at iteration k (see ``DAPGArgs.demo_weight``)."""
+    weight = args.lambda0 * args.lambda1**iteration
+    return weight * float(advantages.max()) if args.demo_weight == "paper" else weight
 
 
 class DAPG(NPG):
@@ -60,6 +71,6 @@ class DAPG(NPG):
     def build_batch(self, paths: Sequence[Trajectory], iteration: int) -> PolicyBatch:
         """NPG's batch plus the demonstrations weighted by :func:`demo_weight`."""
         batch = super().build_batch(paths, iteration)
-        w = demo_weight(self.args.lambda0, self.args.lambda1, iteration, batch.advantages)
+        w = demo_weight(self.args, iteration, batch.advantages)
         return replace(batch, extra_obs=self.demo_obs, extra_actions=self.demo_actions,
                        extra_weights=torch.full((self.demo_obs.shape[0],), w, dtype=torch.float32))

@@ -29,6 +29,7 @@ import numpy as np
 
 import manyhands  # noqa: F401  (registers the manyhands ids in this process, worker processes included)
 from manyhands.errors import UserError
+from manyhands.learn.options import from_plain, to_plain
 from manyhands.sim.registration import resolve_env_id
 
 # Adroit v1 ids with the sign bug -> (site of the palm, how to find the other point).
@@ -131,19 +132,9 @@ class EnvSpec:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (for run configs)."""
-        return {"env_id": self.env_id, "kwargs": self.kwargs, "max_episode_steps": self.max_episode_steps,
-                "fix_adroit_reward": self.fix_adroit_reward}
+        return to_plain(self)
 
     @classmethod
     def from_dict(cls, data: Any) -> EnvSpec:
         """Inverse of :meth:`to_dict` (each field checked: UserError naming it)."""
-        if not isinstance(data, dict):
-            raise UserError(f"must be an object with env_id, kwargs, max_episode_steps, got {data!r}")
-        unknown = sorted(set(data) - {"env_id", "kwargs", "max_episode_steps", "fix_adroit_reward"})
-        if unknown:
-            raise UserError(f"unknown field(s) {', '.join(map(repr, unknown))}")
-        if "env_id" not in data:
-            raise UserError("missing field env_id")
-        kwargs = data.get("kwargs")
-        return cls(data["env_id"], {} if kwargs is None else kwargs, data.get("max_episode_steps"),
-                   data.get("fix_adroit_reward", True))
+        return from_plain(cls, data)

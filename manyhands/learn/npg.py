@@ -10,7 +10,12 @@ One iteration, given the trajectories sampled by the current policy:
    direction d = F^-1 g by 10 conjugate-gradient iterations on Fisher-vector
    products (damping 1e-4), and the normalized step theta += sqrt(delta / g.d) d
    with delta = 0.05;
-3. :meth:`NPG.fit_value` -- the value MLP regressed on discounted returns.
+3. the value fit (:class:`~manyhands.learn.value_fit.ValueFit`, shared with BC, called by
+   the runner after the update) -- the value MLP regressed on discounted returns.
+
+These are mjrl's NPG and its defaults for the DAPG hand tasks; where DAPG and its
+warm start follow the paper instead of mjrl's code, :class:`~manyhands.learn.dapg.DAPGArgs`
+and :class:`~manyhands.learn.bc.BCArgs` say so and offer mjrl's choice as an option.
 
 The Fisher matrix is the Hessian of the mean KL between the old and the new
 policy at the old parameters (the exact Fisher of a Gaussian policy, computed by
@@ -28,6 +33,9 @@ import torch
 from manyhands.errors import UserError
 from manyhands.learn.policies import GaussianMLPPolicy, ValueMLP, flat_params, set_flat_params
 from manyhands.learn.sampler import Trajectory
+from manyhands.learn.value_fit import ValueFit, discounted_returns
+
+__all__ = ["NPG", "NPGArgs", "PolicyBatch", "conjugate_gradient", "discounted_returns", "gae"]
 
 
 @dataclass
@@ -39,7 +47,7 @@ class NPGArgs:
     gae_lambda: float = 0.97
     """GAE lambda (bias-variance trade-off of the advantages)"""
     step_size: float = 0.05
-    """normalized step delta: the update has g^T F^-1 g-normalized length sqrt(delta)"""
+    """NPG's normalized step delta: the update has g^T F^-1 g-normalized length sqrt(delta) (npg, dapg)"""
     cg_iters: int = 10
     """conjugate-gradient iterations for F^-1 g"""
     cg_damping: float = 1e-4
@@ -47,7 +55,7 @@ class NPGArgs:
     fisher_subsample: int = 1
     """estimate the Fisher on every k-th state (1: all, as mjrl; OpenAI baselines' TRPO uses 5)"""
     vf_epochs: int = 2
-    """passes over the batch when fitting the value function"""
+    """passes over the batch when fitting the value function (every algorithm, bc included)"""
     vf_batch_size: int = 64
     """minibatch size of the value fit"""
     vf_lr: float = 1e-3
@@ -58,6 +66,8 @@ class NPGArgs:
             raise UserError(f"gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
         if self.step_size <= 0 or self.cg_iters < 1 or self.cg_damping < 0 or self.fisher_subsample < 1:
             raise UserError("step_size, cg_iters and fisher_subsample must be positive, cg_damping non-negative")
+        if self.vf_epochs < 0 or self.vf_batch_size < 1 or self.vf_lr <= 0:
+            raise UserError("vf_epochs must be >= 0, vf_batch_size >= 1 and vf_lr > 0")
 
 
 @dataclass
@@ -76,16 +86,6 @@ class PolicyBatch:
     """(M, act_dim) actions of that term"""
     extra_weights: torch.Tensor | None = None
     """(M,) per-sample weights of that term (DAPG: lambda0 lambda1^k max A)"""
-
-
-def discounted_returns(rewards: np.ndarray, gamma: float, bootstrap: float = 0.0) -> np.ndarray:
-    """Returns-to-go sum_k gamma^k r_{t+k} (+ gamma^(T-t) bootstrap) for one trajectory."""
-    out = np.empty(len(rewards), dtype=np.float64)
-    running = bootstrap
-    for t in range(len(rewards) - 1, -1, -1):
-        running = rewards[t] + gamma * running
-        out[t] = running
-    return out
 
 
 def gae(rewards: np.ndarray, values: np.ndarray, gamma: float, lam: float, last_value: float = 0.0) -> np.ndarray:
@@ -123,24 +123,16 @@ class NPG:
     """Natural policy gradient on a Gaussian MLP policy with a learned value baseline."""
 
     def __init__(self, policy: GaussianMLPPolicy, value: ValueMLP, args: NPGArgs, horizon: int, seed: int = 0) -> None:
-        self.policy, self.value, self.args, self.horizon = policy, value, args, horizon
-        self.value_optimizer = torch.optim.Adam(value.parameters(), lr=args.vf_lr)
-        self.seed = seed
+        self.policy, self.args = policy, args
+        self.value_fit = ValueFit(value, horizon, args.gamma, args.vf_epochs, args.vf_batch_size, args.vf_lr, seed)
 
     # ---- 1. the batch -------------------------------------------------------
-    def _values(self, traj: Trajectory) -> tuple[np.ndarray, float]:
-        """V(s_t) along a trajectory, and the bootstrap value after its last step."""
-        obs = torch.as_tensor(np.vstack([traj.obs, traj.last_obs[None]]), dtype=torch.float32)
-        t = torch.arange(len(traj.obs) + 1, dtype=torch.float32) / self.horizon
-        with torch.no_grad():
-            v = self.value(obs, t).double().numpy()
-        return v[:-1], (0.0 if traj.terminated else float(v[-1]))
 
     def build_batch(self, paths: Sequence[Trajectory], iteration: int) -> PolicyBatch:
         """On-policy samples with normalized GAE advantages (``iteration`` is unused by NPG)."""
         advantages = []
         for traj in paths:
-            values, last = self._values(traj)
+            values, last = self.value_fit.predict(traj)
             advantages.append(gae(traj.rewards, values, self.args.gamma, self.args.gae_lambda, last))
         adv = np.concatenate(advantages)
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
@@ -213,29 +205,3 @@ class NPG:
         alpha = float(torch.sqrt(self.args.step_size / (grad.dot(direction).abs() + 1e-20)))
         set_flat_params(self.policy, old_params + alpha * direction)
         return {"step_alpha": alpha}
-
-    # ---- 3. the value fit ---------------------------------------------------
-    def fit_value(self, paths: Sequence[Trajectory], iteration: int) -> float:
-        """Regress V on discounted returns (Adam, minibatches); returns the mean squared error after."""
-        obs = torch.as_tensor(np.concatenate([p.obs for p in paths]), dtype=torch.float32)
-        t = torch.as_tensor(np.concatenate([np.arange(len(p.obs)) for p in paths]), dtype=torch.float32) / self.horizon
-        ret = torch.as_tensor(np.concatenate([discounted_returns(p.rewards, self.args.gamma) for p in paths]),
-                              dtype=torch.float32)
-        if not bool(self.value.scale_fitted):
-            # Fit the output scale once: targets of O(1) whatever the task's reward scale.
-            self.value.return_scale.fill_(float(ret.abs().mean().clamp_min(1e-3)))
-            self.value.scale_fitted.fill_(True)
-        # The minibatch order depends only on (seed, iteration): a resumed run repeats it.
-        generator = torch.Generator().manual_seed(self.seed * 100_003 + iteration)
-        n = obs.shape[0]
-        for _ in range(self.args.vf_epochs):
-            order = torch.randperm(n, generator=generator)
-            for start in range(0, n, self.args.vf_batch_size):
-                idx = order[start:start + self.args.vf_batch_size]
-                pred = self.value(obs[idx], t[idx])
-                loss = (((pred - ret[idx]) / self.value.return_scale) ** 2).mean()
-                self.value_optimizer.zero_grad()
-                loss.backward()
-                self.value_optimizer.step()
-        with torch.no_grad():
-            return float(((self.value(obs, t) - ret) ** 2).mean())

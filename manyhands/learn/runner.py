@@ -26,7 +26,7 @@ from __future__ import annotations
 import csv
 import json
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +52,7 @@ from manyhands.learn.npg import NPG
 from manyhands.learn.policies import GaussianMLPPolicy, ValueMLP, policy_arrays
 from manyhands.learn.sampler import Trajectory, make_sampler
 from manyhands.learn.trpo import TRPO
+from manyhands.learn.value_fit import ValueFit
 
 __all__ = ["ALGOS", "ARGS_CLASS", "ROW_KEYS", "TrainConfig", "build_networks", "load_config", "load_policy",
            "path_stats", "save_checkpoint", "train"]
@@ -72,7 +73,8 @@ _TB_GROUP = {"mean_return": "charts", "success_rate": "charts", "std_return": "c
 def build_networks(config: TrainConfig, obs_dim: int, act_dim: int) -> tuple[GaussianMLPPolicy, ValueMLP]:
     """Fresh policy and value networks, initialised from the run's seed."""
     torch.manual_seed(config.seed)
-    return GaussianMLPPolicy(obs_dim, act_dim, config.hidden), ValueMLP(obs_dim, config.hidden)
+    return (GaussianMLPPolicy(obs_dim, act_dim, config.hidden, config.init_log_std),
+            ValueMLP(obs_dim, config.hidden))
 
 
 def load_policy(run_dir: Path) -> tuple[TrainConfig, GaussianMLPPolicy]:
@@ -150,21 +152,26 @@ def path_stats(paths: list[Trajectory]) -> dict[str, float]:
 
 # ---- the loop ---------------------------------------------------------------
 def _make_algo(config: TrainConfig, policy: GaussianMLPPolicy, value: ValueMLP, horizon: int,
-               demos: Demos | None) -> NPG:
-    """The algorithm object of the config."""
+               demos: Demos | None) -> tuple[NPG | None, ValueFit]:
+    """The policy update of the config (None for bc, which only clones) and the value fit."""
+    args = config.algo_args
     if config.algo == "dapg":
         assert demos is not None
-        return DAPG(policy, value, config.algo_args, horizon, demos.obs, demos.actions, config.seed)
-    if config.algo == "trpo":
-        return TRPO(policy, value, config.algo_args, horizon, config.seed)
-    return NPG(policy, value, config.algo_args, horizon, config.seed)  # npg; bc only uses its value fit
+        algo: NPG | None = DAPG(policy, value, args, horizon, demos.obs, demos.actions, config.seed)
+    elif config.algo == "trpo":
+        algo = TRPO(policy, value, args, horizon, config.seed)
+    elif config.algo == "npg":
+        algo = NPG(policy, value, args, horizon, config.seed)
+    else:
+        return None, ValueFit(value, horizon, args.gamma, args.vf_epochs, args.vf_batch_size, args.vf_lr, config.seed)
+    return algo, algo.value_fit
 
 
 def _resumed_config(config: TrainConfig) -> TrainConfig:
     """The run's saved config, with the fields a resume may change taken from ``config``."""
     saved = load_config(config.out)
-    differ = [f for f in ("algo", "env", "demos", "num_demos", "seed", "trajectories_per_iter", "bc", "algo_args",
-                          "hidden", "label") if getattr(saved, f) != getattr(config, f)]
+    differ = [f.name for f in fields(TrainConfig) if f.name not in (*RESUMABLE, "out")
+              and getattr(saved, f.name) != getattr(config, f.name)]
     if differ:
         raise UserError(f"{config.out}: resuming with another {', '.join(differ)} than its config.json")
     return replace(saved, **{f: getattr(config, f) for f in RESUMABLE})
@@ -173,7 +180,7 @@ def _resumed_config(config: TrainConfig) -> TrainConfig:
 def train(config: TrainConfig, resume: bool = False, progress: bool = True, torch_threads: int = 1) -> dict[str, Any]:
     """Run (or resume) training; returns the final state.json contents."""
     # One thread: 32x32 networks gain nothing from more, and on a busy machine torch's
-    # spinning worker threads made an update 4-8x slower (measured on 2 shared cores).
+    # spinning worker threads made updates several times slower (docs/learning/README.md#threads).
     torch.set_num_threads(torch_threads)
     run_dir = Path(config.out)
     if resume:
@@ -193,11 +200,11 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, torc
     env.close()
 
     policy, value = build_networks(config, obs_dim, act_dim)
-    algo = _make_algo(config, policy, value, horizon, demos)
+    algo, value_fit = _make_algo(config, policy, value, horizon, demos)
     state: dict[str, Any] = {"next_iteration": 0, "env_steps": 0, "wall_time": 0.0, "bc_losses": []}
     iterations = 1 if config.algo == "bc" else config.iterations
     if resume and has_checkpoint(run_dir):
-        state = load_checkpoint(run_dir, algo)
+        state = load_checkpoint(run_dir, policy, value_fit)
         if state["next_iteration"] > iterations:
             raise UserError(f"{run_dir}: --iterations {iterations} is fewer than the {state['next_iteration']} "
                             "the run has done")
@@ -226,13 +233,13 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, torc
                 policy.normalizer.fit(batch_obs)
                 value.normalizer.fit(batch_obs)
             stats: dict[str, float] = {}
-            if config.algo != "bc":
+            if algo is not None:
                 batch = algo.build_batch(paths, it)
                 stats = algo.update_policy(batch)
                 if batch.extra_weights is not None:
                     stats["demo_weight"] = float(batch.extra_weights[0]) if len(batch.extra_weights) else 0.0
             t2 = time.perf_counter()
-            stats["value_mse"] = algo.fit_value(paths, it)
+            stats["value_mse"] = value_fit.fit(paths, it)
             t3 = time.perf_counter()
             steps = sum(p.length for p in paths)
             state["env_steps"] += steps
@@ -244,9 +251,9 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, torc
             bar.set_postfix(ret=f"{row['mean_return']:.1f}", success=f"{row['success_rate']:.2f}")
             state["next_iteration"], state["wall_time"] = it + 1, t3 - start_wall
             if (it + 1) % config.checkpoint_every == 0 or it + 1 == iterations:
-                save_checkpoint(run_dir, algo, state)
+                save_checkpoint(run_dir, policy, value_fit, state)
         if not has_checkpoint(run_dir):  # zero iterations (e.g. BC warm start only)
-            save_checkpoint(run_dir, algo, state)
+            save_checkpoint(run_dir, policy, value_fit, state)
     finally:
         sampler.close()
         logger.close()

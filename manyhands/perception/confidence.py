@@ -24,7 +24,7 @@ from manyhands.hand.skeleton import BASE_LANDMARKS, FINGER_LANDMARKS, WRIST
 # Neighbouring base joints whose distance the rigid palm keeps: thumb CMC-index,
 # index-middle, middle-ring, ring-little.
 _PALM_PAIRS = ((0, 1), (1, 2), (2, 3), (3, 4))
-DEFAULT_SIGMA = 0.2  # per shape parameter, in standard deviations (DESIGN.md §3)
+DEFAULT_SIGMA = 0.2  # per shape parameter, in standard deviations (docs/perception.md#confidence)
 # The density is normalized as the paper's code does with sigma = 0.2: its peak
 # 1 / (0.2 sqrt(2 pi)) ~ 2 is clipped to 1, so each parameter has a dead zone of
 # about +-1.2 sigma at full confidence. Keeping that factor fixed when sigma is

@@ -43,9 +43,8 @@ two cores (this project's machines) the handoffs cost more than they save, and
 the frame's work then also competes with everything else (a browser, a video
 decoder). By default (``one_cpu=True``, Linux) the detector keeps MediaPipe on
 one CPU: its threads are created there, and :meth:`HandDetector.detect` moves
-the calling thread there for the call and back afterwards. On the drawn-hand
-clip (640 x 480), MediaPipe alone took 11.3-14.4 ms a frame (median over runs;
-p95 15-20) spread over both cores and 9.2-10.8 ms (p95 11-14) kept on one.
+the calling thread there for the call and back afterwards (faster on the
+project's 2-core machines; timings in docs/web/README.md#speed).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ Two sources, both checked before use:
 
 * ``official``: Google's published file (needs the internet);
 * ``wheel``: built offline from the palm detector and landmark model inside the
-  ``mediapipe==0.10.21`` wheel on PyPI (same model family; see DESIGN.md). A
+  ``mediapipe==0.10.21`` wheel on PyPI (same model family; docs/perception.md#the-hand-model-file). A
   ``.task`` bundle is a stored (uncompressed) zip holding ``hand_detector.tflite``
   and ``hand_landmarks_detector.tflite``; we write it with fixed timestamps so the
   bundle's hash is reproducible and can be pinned.

@@ -12,17 +12,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from manyhands.hand.fitting import fit_pose
-from manyhands.hand.skeleton import WRIST
-from manyhands.perception.calibration import Calibration, frame_intrinsics
-from manyhands.perception.confidence import ShapeConsistency
-from manyhands.perception.filters import (
+from manyhands.filters import (
     JumpGuard,
     LowPassFilter,
     OneEuroFilter,
     RotationLowPass,
     RotationOneEuro,
 )
+from manyhands.hand.fitting import fit_pose
+from manyhands.hand.skeleton import WRIST
+from manyhands.perception.calibration import Calibration, frame_intrinsics
+from manyhands.perception.confidence import ShapeConsistency
 from manyhands.perception.types import HandState, LandmarkFrame
 from manyhands.perception.wrist_pose import translation_from_pixels, wrist_from_depth, wrist_from_pnp
 
@@ -74,9 +74,11 @@ class HandTracker:
         self.consistency = ShapeConsistency(calibration.shape.betas, calibration.sigma)
         self._jump = JumpGuard(self.config.max_wrist_step)
         cutoff = self.config.cutoff_hz
-        self._pose_filter = LowPassFilter(cutoff, self.config.rate_hz) if cutoff else None
-        self._pos_filter = LowPassFilter(cutoff, self.config.rate_hz) if cutoff else None
-        self._rot_filter = RotationLowPass(cutoff, self.config.rate_hz) if cutoff else None
+        rate = self.config.rate_hz
+        dt = 1.0 / rate if rate > 0 else 0.0  # the filters refuse dt <= 0 with a UserError
+        self._pose_filter = LowPassFilter(cutoff, dt=dt) if cutoff else None
+        self._pos_filter = LowPassFilter(cutoff, dt=dt) if cutoff else None
+        self._rot_filter = RotationLowPass(cutoff, dt=dt) if cutoff else None
         c = self.config
         self._wrist_pos_euro = self._wrist_rot_euro = None
         if c.wrist_min_cutoff_hz:

@@ -4,7 +4,7 @@ The paper (Sec. "Action Computation") follows DexMV: the retargeted joint
 trajectory goes through a first-order low-pass filter, then the joint torques
 come from the robot's inverse dynamics tau = f_inv(q, q', q''). Here:
 
-1. **Filter**: :func:`manyhands.perception.filters.filter_trajectory` (causal,
+1. **Filter**: :func:`manyhands.filters.filter_trajectory` (causal,
    first order, ``cutoff_hz`` at the control rate) on every joint.
 2. **Derivatives**: q' and q'' by central finite differences of the filtered q.
 3. **Inverse dynamics**: ``mj_inverse`` on a contact-free copy of the task
@@ -14,8 +14,8 @@ come from the robot's inverse dynamics tau = f_inv(q, q', q''). Here:
    PD actuator must produce. A coupled joint that no actuator drives (the SVH's
    slaves) passes its torque to its master through the coupling's ratio
    (virtual work), so ``(A G)^T f = G^T tau`` is solved for the actuator forces f.
-4. **Actions** in the env's normalized space (see
-   :class:`~manyhands.sim.env.ManyHandsEnv`): each actuator's target is the one
+4. **Actions** in the env's normalized space, through the env's own
+   :class:`~manyhands.sim.action_codec.ActionCodec`: each actuator's target is the one
    at which the PD law ``f = g ctrl + b0 + b1 L + b2 L'`` delivers the
    inverse-dynamics force at the middle of the control period (so the PD lag
    and the inertia are fed forward; ``feedforward=False`` gives plain
@@ -24,9 +24,9 @@ come from the robot's inverse dynamics tau = f_inv(q, q', q''). Here:
    twist moves the palm pose of the current root targets onto the desired one
    (world frame; ``root_twist="joint"`` instead inverts the env's damped least
    squares map on the palm Jacobian exactly), and the env's root-target
-   integration (float32 rounding, [-1, 1] clipping, the damped least squares
-   step, workspace clipping) is simulated alongside, so that each twist
-   corrects what the earlier ones left over.
+   integration (float32 rounding, [-1, 1] clipping, then the codec's decoding:
+   the damped least squares step and workspace clipping) is simulated
+   alongside, so that each twist corrects what the earlier ones left over.
 
 Torques are state-aligned (row t: f_inv at frame t); actions are step-aligned
 (row t: the action taking frame t to frame t + 1).
@@ -41,8 +41,9 @@ import mujoco
 import numpy as np
 
 from manyhands.errors import UserError
-from manyhands.perception.filters import filter_trajectory
-from manyhands.robots.base import PALM_ANGULAR_SPEED, PALM_LINEAR_SPEED
+from manyhands.filters import filter_trajectory
+from manyhands.geometry import euler_xyz_to_mat
+from manyhands.sim.action_codec import ActionCodec
 from manyhands.sim.controllers import PalmVelocityController
 
 
@@ -76,6 +77,7 @@ class TranslatedActions:
     ctrl: np.ndarray  # (T, n_actuators) absolute actuator targets the actions give (root integrated)
     id_residual: np.ndarray  # (N,) norm of the torque no actuator can produce (coupling mismatch)
     saturation: float  # fraction of action entries clipped to [-1, 1]
+    codec: ActionCodec  # the action mapping the actions are meant for (replay checks it)
 
 
 def finite_differences(q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -91,10 +93,10 @@ def finite_differences(q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
 
 
 def lowpass(q: np.ndarray, cutoff_hz: float, dt: float) -> np.ndarray:
-    """The paper's first-order low-pass of a joint trajectory (identity when ``cutoff_hz`` is 0)."""
-    if cutoff_hz <= 0:
+    """The paper's first-order low-pass of a joint trajectory (an exact copy when ``cutoff_hz`` is 0)."""
+    if cutoff_hz == 0:  # ActionConfig's "off" (it refuses negative cutoffs)
         return np.asarray(q, dtype=float).copy()
-    return filter_trajectory(q, cutoff_hz, 1.0 / dt)
+    return filter_trajectory(q, cutoff_hz, dt=dt)
 
 
 def unwrap_angles(q: np.ndarray, hinge_columns: np.ndarray) -> np.ndarray:
@@ -105,10 +107,15 @@ def unwrap_angles(q: np.ndarray, hinge_columns: np.ndarray) -> np.ndarray:
 
 
 class RobotModel:
-    """Index maps and a contact-free dynamics copy of a task env's robot, for actions and inverse dynamics."""
+    """Index maps and a contact-free dynamics copy of a task env's robot, for actions and inverse dynamics.
+
+    ``codec`` is the env's own :class:`~manyhands.sim.action_codec.ActionCodec`
+    (the object ``env.step`` decodes with), read when the model is built.
+    """
 
     def __init__(self, env) -> None:
-        env = env.unwrapped if hasattr(env, "unwrapped") else env
+        self.codec = ActionCodec.from_env(env)
+        env = env.unwrapped
         self.env = env
         hand = env.hand
         m = env.model
@@ -138,17 +145,11 @@ class RobotModel:
         self.bias = self.model.actuator_biasprm[self.act_ids, :3].copy()
         self._projection = self._force_projection(hand)
 
-        # The env's action scaling (the same rules as ManyHandsEnv's).
-        lo = m.actuator_ctrlrange[self.finger_act, 0].copy()
-        hi = m.actuator_ctrlrange[self.finger_act, 1].copy()
-        for k in np.flatnonzero(~m.actuator_ctrllimited[self.finger_act].astype(bool)):
-            lo[k], hi[k] = m.jnt_range[m.actuator_trnid[self.finger_act[k], 0]]
-        self.finger_mid, self.finger_half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        self.twist_scale = np.array([PALM_LINEAR_SPEED] * 3 + [PALM_ANGULAR_SPEED] * 3)
-        palm = getattr(env, "_palm", None)
-        damping = palm.damping if palm is not None else 0.01
-        self.palm = PalmVelocityController(self.model, env.palm_site_id, self.dof_ids[:6], damping)
-        self._damping_sq = damping**2
+        if self.codec.n_fingers != len(self.finger_act):
+            raise UserError(f"the env's action codec has {self.codec.n_fingers} finger entries, "
+                            f"the hand {len(self.finger_act)} finger actuators")
+        # Palm Jacobians of the reference trajectory, on the dynamics copy.
+        self.palm = PalmVelocityController(self.model, env.palm_site_id, self.dof_ids[:6], self.codec.damping)
 
     def _moment(self) -> np.ndarray:
         """Dense actuator moment rows (robot actuators x robot DoFs) at the current ID state."""
@@ -220,30 +221,20 @@ class RobotModel:
         site = self.palm.site_id
         return d.site_xpos[site].copy(), d.site_xmat[site].reshape(3, 3).copy()
 
-    def twist_for(self, jac: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        """The palm twist whose damped least squares image is the root velocity ``dq`` (exactly, when J is regular)."""
-        # The env maps w -> J^T (J J^T + d^2 I)^-1 w; invert it: w = (J J^T + d^2 I) J^-T dq.
-        try:
-            x = np.linalg.solve(jac.T, dq)
-        except np.linalg.LinAlgError:  # a singular palm Jacobian: the least-squares twist
-            x = np.linalg.lstsq(jac.T, dq, rcond=None)[0]
-        return jac @ (jac.T @ x) + self._damping_sq * x
-
 
 def compute_actions(
     robot: RobotModel,
     q: np.ndarray,
     initial_root_ctrl: np.ndarray,
     config: ActionConfig | None = None,
-    clip_root=None,
 ) -> TranslatedActions:
     """Filter ``q`` (N, n_joints), run inverse dynamics and compute the N - 1 normalized actions.
 
     ``initial_root_ctrl``: the root actuator targets right after the env's reset
-    (the integration starts there). ``clip_root``: the env's root-target clipping
-    (workspace box); by default the env's own.
+    (the integration starts there).
     """
     config = config or ActionConfig()
+    codec = robot.codec
     dt = robot.control_dt
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != len(robot.joint_names) or len(q) < 2:
@@ -261,12 +252,10 @@ def compute_actions(
         targets = length[1:].copy()
 
     n_steps = len(qf) - 1
-    actions = np.empty((n_steps, 6 + len(robot.finger_act)), dtype=np.float32)
-    finger = (targets[:, 6:] - robot.finger_mid) / robot.finger_half
+    actions = np.empty((n_steps, codec.n_actions), dtype=np.float32)
     raw = np.empty((n_steps, actions.shape[1]))
-    raw[:, 6:] = finger
+    raw[:, 6:] = codec.encode_fingers(targets[:, 6:])
     ctrl = targets.copy()
-    clip_root = clip_root if clip_root is not None else getattr(robot.env, "_clip_root_target", None)
     root = np.asarray(initial_root_ctrl, dtype=float).copy()
     probe = qf[0].copy()  # a joint vector whose root part is set for palm poses
     rotvec, quat = np.empty(3), np.empty(4)
@@ -285,32 +274,18 @@ def compute_actions(
             mujoco.mju_quat2Vel(rotvec, quat, 1.0)
             twist = np.r_[want_pos - have_pos, rotvec] / dt
         else:
-            twist = robot.twist_for(jac, (targets[t, :6] - root) / dt)
-        raw[t, :6] = twist / robot.twist_scale
+            twist = codec.root_twist(jac, (targets[t, :6] - root) / dt)
+        raw[t, :6] = codec.twist_action(twist)
         actions[t] = np.clip(raw[t], -1.0, 1.0)
-        # What the env will do with the stored (float32, clipped) action.
-        applied = actions[t, :6].astype(float) * robot.twist_scale
-        root = root + robot.palm.joint_velocity(robot.data, applied, jac) * dt
-        if clip_root is not None:
-            root = clip_root(root)
+        # What the env will do with the stored (float32, clipped) action: its codec's decoding.
+        root = codec.decode_root(actions[t].astype(float), root, jac)
         ctrl[t, :6] = root
-    ctrl[:, 6:] = robot.finger_mid + actions[:, 6:].astype(float) * robot.finger_half
+    ctrl[:, 6:] = codec.decode_fingers(actions.astype(float))
     saturation = float(np.mean(np.abs(raw) > 1.0)) if raw.size else 0.0
     return TranslatedActions(
         actions=actions, qpos=qf, qvel=qd, qacc=qdd, joint_torque=tau, actuator_force=force, ctrl=ctrl,
-        id_residual=residual, saturation=saturation,
+        id_residual=residual, saturation=saturation, codec=codec,
     )
-
-
-def euler_xyz_matrices(angles: np.ndarray) -> np.ndarray:
-    """Rotations (N, 3, 3) ``Rx(a) Ry(b) Rz(c)`` of root hinge angles (N, 3) (the hinges' chain order)."""
-    a, b, c = np.asarray(angles, dtype=float).T
-    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-    one, zero = np.ones_like(a), np.zeros_like(a)
-    rx = np.stack([one, zero, zero, zero, ca, -sa, zero, sa, ca], -1).reshape(-1, 3, 3)
-    ry = np.stack([cb, zero, sb, zero, one, zero, -sb, zero, cb], -1).reshape(-1, 3, 3)
-    rz = np.stack([cc, -sc, zero, sc, cc, zero, zero, zero, one], -1).reshape(-1, 3, 3)
-    return rx @ ry @ rz
 
 
 def tracking_error(actual: np.ndarray, reference: np.ndarray, n_root: int = 6) -> dict[str, float]:
@@ -321,8 +296,8 @@ def tracking_error(actual: np.ndarray, reference: np.ndarray, n_root: int = 6) -
     """
     actual, reference = np.asarray(actual, dtype=float), np.asarray(reference, dtype=float)
     diff = actual - reference
-    relative = np.einsum("tji,tjk->tik", euler_xyz_matrices(actual[:, 3:n_root]),
-                         euler_xyz_matrices(reference[:, 3:n_root]))
+    relative = np.einsum("tji,tjk->tik", euler_xyz_to_mat(actual[:, 3:n_root]),
+                         euler_xyz_to_mat(reference[:, 3:n_root]))
     angle = np.arccos(np.clip((np.trace(relative, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
     pos = np.linalg.norm(diff[:, :3], axis=1)
     fingers = diff[:, n_root:]

@@ -1,9 +1,17 @@
-"""Per-hand retargeting configuration: one validated dataclass, defaults derived from the RobotHand.
+"""Per-hand retargeting configuration: validated dataclasses, one per concern, defaults derived from the RobotHand.
 
-A config names its hand and says which keypoints to match, how much each weighs,
-how much to scale the source, how smooth the result must be and how hard the
-solver may work. Fields left ``None`` (keypoints, scale, palm_offset) are filled
-from the hand by :meth:`RetargetConfig.resolve`:
+A :class:`RetargetConfig` names its hand, which keypoints to match and how much to
+scale the source; the rest is grouped by concern:
+
+* ``keypoint_weights`` (:class:`KeypointWeights`): how much each keypoint weighs;
+* ``solver`` (:class:`SolverConfig`): smoothness and the offline per-frame solver;
+* ``online`` (:class:`OnlineConfig`): the live solver's limits per frame;
+* ``pinch`` (:class:`PinchConfig`): the DexPilot cost's pinch switching;
+* ``root`` (:class:`RootConfig`): root slack of a flying hand, the arm's origin;
+* ``object_clearance`` (:class:`ClearanceConfig`): the offline object-clearance term.
+
+Fields left ``None`` (keypoints, scale, palm_offset) are filled from the hand by
+:meth:`RetargetConfig.resolve`:
 
 * keypoints: the hand's own keypoint map (palm, fingertips, middle-phalanx
   origins), keeping only fingers the hand has -- a four-finger hand drops the
@@ -17,12 +25,17 @@ from the hand by :meth:`RetargetConfig.resolve`:
   site (root frame): the weighted mean mismatch of the two flat hands' keypoints
   about their palms, since hands place their palm sites differently.
 
-Load from YAML with :meth:`RetargetConfig.from_yaml` (keys are the field names).
+YAML (:meth:`RetargetConfig.from_yaml`) nests the groups (``solver: {tol: 1e-5}``),
+as :meth:`RetargetConfig.to_dict` writes them. The earlier flat form
+(``tol: 1e-5``, ``online_max_iters: 8``, ... -- :data:`FLAT_KEYS`) is still read,
+and accepted as keyword arguments, so existing files and calls keep working.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,16 +44,11 @@ import numpy as np
 
 from manyhands.errors import UserError
 from manyhands.hand.shape import HandShape
-from manyhands.hand.skeleton import FINGERS, LANDMARK_NAMES
+from manyhands.hand.skeleton import LANDMARK_NAMES
+from manyhands.retarget.defaults import default_palm_offset, default_scale, landmark_finger
 from manyhands.robots.base import RobotHand
 
 MODES = ("position", "vector", "dexpilot")
-
-
-def landmark_finger(landmark: str) -> str | None:
-    """The finger a landmark belongs to (None for the wrist and the palm)."""
-    finger = landmark.split("_")[0]
-    return finger if finger in FINGERS else None
 
 
 def is_tip(landmark: str) -> bool:
@@ -48,9 +56,168 @@ def is_tip(landmark: str) -> bool:
     return landmark.endswith("_tip")
 
 
+def _check(condition: bool, message: str) -> None:
+    if not condition:
+        raise UserError(message)
+
+
 @dataclass(frozen=True)
+class KeypointWeights:
+    """Keypoint weights by kind, with per-landmark overrides."""
+
+    tip: float = 1.0  # fingertips (they decide grasps)
+    middle: float = 0.25  # middle-phalanx keypoints (finger posture)
+    palm: float = 1.0  # the palm (fixed by the root, so it only shows in the error)
+    overrides: dict[str, float] = field(default_factory=dict)  # landmark -> weight, over the three above
+
+    def __post_init__(self) -> None:
+        for name in ("tip", "middle", "palm"):
+            _check(getattr(self, name) >= 0, f"RetargetConfig.keypoint_weights.{name} must be >= 0, got {getattr(self, name)}")
+        for landmark, weight in self.overrides.items():
+            _check(landmark in LANDMARK_NAMES or landmark == "palm",
+                   f"RetargetConfig.keypoint_weights.overrides: unknown landmark {landmark!r}")
+            _check(weight >= 0, f"RetargetConfig.keypoint_weights.overrides[{landmark!r}] must be >= 0, got {weight}")
+
+    def of(self, landmark: str) -> float:
+        """Weight of a keypoint by its landmark (overrides first, then tip / palm / middle)."""
+        if landmark in self.overrides:
+            return self.overrides[landmark]
+        if landmark == "palm":
+            return self.palm
+        return self.tip if is_tip(landmark) else self.middle
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """Smoothness (offline and online) and the offline per-frame solver."""
+
+    # Smoothness alpha in alpha ||q_t - q_{t-1}||^2 (m^2 per rad^2): a 0.1 rad jump
+    # costs as much as 1.4 mm of fingertip error.
+    alpha: float = 2e-4
+    max_iters: int = 30  # iterations per frame (a warm start needs 2-6)
+    tol: float = 1e-5  # stop when an accepted step moves no joint more than this (rad)
+    rtol: float = 1e-6  # ... or when it lowers the cost by less than this fraction
+    # When a frame's weighted RMS keypoint error exceeds this (m) and 1.5x the
+    # previous frame's, cold starts are tried too (the source jumped).
+    rescue_error: float = 0.015
+    cold_iters: int = 100  # iterations for a frame without a warm start (each of three starts; online too)
+
+    def __post_init__(self) -> None:
+        for name in ("alpha", "rescue_error"):
+            _check(getattr(self, name) >= 0, f"RetargetConfig.solver.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("max_iters", "cold_iters"):
+            _check(int(getattr(self, name)) >= 1, f"RetargetConfig.solver.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("tol", "rtol"):
+            _check(getattr(self, name) > 0, f"RetargetConfig.solver.{name} must be > 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class OnlineConfig:
+    """The live solver's limits per frame (they bound the time a frame takes)."""
+
+    max_iters: int = 8  # iterations per frame
+    tol: float = 2e-4  # the step tolerance (rad); 2e-4 rad moves a tip ~0.02 mm
+    rtol: float = 1e-4  # the relative-decrease tolerance
+    time_budget_ms: float | None = 1.5  # no new iteration once a frame took this long (None: no limit)
+
+    def __post_init__(self) -> None:
+        _check(int(self.max_iters) >= 1, f"RetargetConfig.online.max_iters must be >= 1, got {self.max_iters}")
+        for name in ("tol", "rtol"):
+            _check(getattr(self, name) > 0, f"RetargetConfig.online.{name} must be > 0, got {getattr(self, name)}")
+        _check(self.time_budget_ms is None or self.time_budget_ms > 0,
+               "RetargetConfig.online.time_budget_ms must be > 0 or None")
+
+
+@dataclass(frozen=True)
+class PinchConfig:
+    """DexPilot's pinch switching (the ``dexpilot`` cost), with hysteresis."""
+
+    threshold: float = 0.03  # a thumb-finger pair closer than this (m) starts a pinch
+    release: float = 0.04  # ... which lasts until the pair is farther apart than this (m)
+    distance: float = 0.005  # robot thumb-finger distance (m) aimed at during a pinch
+    weight: float = 4.0  # weight of a thumb-finger vector during a pinch, times the tip weight (1 otherwise)
+
+    def __post_init__(self) -> None:
+        for name in ("threshold", "distance"):
+            _check(getattr(self, name) >= 0, f"RetargetConfig.pinch.{name} must be >= 0, got {getattr(self, name)}")
+        _check(self.release >= self.threshold,
+               f"RetargetConfig.pinch.release must be >= threshold ({self.threshold}), got {self.release}")
+        _check(self.weight > 0, f"RetargetConfig.pinch.weight must be > 0, got {self.weight}")
+
+
+@dataclass(frozen=True)
+class RootConfig:
+    """The root: a flying hand's slack off the wrist anchor, an arm-mounted hand's origin."""
+
+    # How far the palm may shift (m, per root-frame axis) off where the wrist and
+    # palm_offset put it, so that a hand whose fingers cannot curl like the
+    # operator's still reaches the grasp (0: the root follows the wrist exactly).
+    slack: float = 0.0
+    slack_weight: float = 1.0  # cost of the shift per m^2, on the keypoint errors' scale
+    # Arm-mounted hands: the source world origin in the arm base frame (m); None:
+    # shift so that the first frame's root pose lands at the arm's home position.
+    arm_origin: tuple[float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("slack", "slack_weight"):
+            _check(getattr(self, name) >= 0, f"RetargetConfig.root.{name} must be >= 0, got {getattr(self, name)}")
+        _check(self.arm_origin is None or len(self.arm_origin) == 3, "RetargetConfig.root.arm_origin is a 3-vector")
+
+
+@dataclass(frozen=True)
+class ClearanceConfig:
+    """Object clearance (offline, when the object's track is given; see manyhands.retarget.clearance)."""
+
+    # On frames where the operator's hand is clear of the object, the robot keeps as
+    # clear, up to this much (m); 0 turns the term off.
+    margin: float = 0.01
+    weight: float = 30.0  # cost per m^2 of clearance missing, on the keypoint errors' scale
+
+    def __post_init__(self) -> None:
+        for name in ("margin", "weight"):
+            _check(getattr(self, name) >= 0,
+                   f"RetargetConfig.object_clearance.{name} must be >= 0, got {getattr(self, name)}")
+
+
+_GROUPS: dict[str, type] = {
+    "keypoint_weights": KeypointWeights,
+    "solver": SolverConfig,
+    "online": OnlineConfig,
+    "pinch": PinchConfig,
+    "root": RootConfig,
+    "object_clearance": ClearanceConfig,
+}
+
+# The earlier flat field names -> (group, field): still read from YAML and accepted as keywords.
+FLAT_KEYS: dict[str, tuple[str, str]] = {
+    "tip_weight": ("keypoint_weights", "tip"),
+    "middle_weight": ("keypoint_weights", "middle"),
+    "palm_weight": ("keypoint_weights", "palm"),
+    "weights": ("keypoint_weights", "overrides"),
+    "alpha": ("solver", "alpha"),
+    "max_iters": ("solver", "max_iters"),
+    "tol": ("solver", "tol"),
+    "rtol": ("solver", "rtol"),
+    "rescue_error": ("solver", "rescue_error"),
+    "cold_iters": ("solver", "cold_iters"),
+    "online_max_iters": ("online", "max_iters"),
+    "online_tol": ("online", "tol"),
+    "online_rtol": ("online", "rtol"),
+    "online_time_budget_ms": ("online", "time_budget_ms"),
+    "pinch_threshold": ("pinch", "threshold"),
+    "pinch_distance": ("pinch", "distance"),
+    "pinch_weight": ("pinch", "weight"),
+    "root_slack": ("root", "slack"),
+    "root_slack_weight": ("root", "slack_weight"),
+    "arm_origin": ("root", "arm_origin"),
+    "clearance": ("object_clearance", "margin"),
+    "clearance_weight": ("object_clearance", "weight"),
+}
+
+
+@dataclass(frozen=True, init=False)
 class RetargetConfig:
-    """How one hand is retargeted; see the module docstring for the derived defaults."""
+    """How one hand is retargeted; see the module docstring for the groups and the derived defaults."""
 
     hand: str  # registry name of the target hand
     keypoints: tuple[tuple[str, str], ...] | None = None  # (robot site, landmark) pairs; None: the hand's map
@@ -58,140 +225,122 @@ class RetargetConfig:
     # Where the source palm centre maps, relative to the robot's palm site, in the
     # root frame (m); None: the weighted mean flat-pose finger keypoint mismatch.
     palm_offset: tuple[float, float, float] | None = None
-    tip_weight: float = 1.0  # weight of fingertip keypoints (they decide grasps)
-    middle_weight: float = 0.25  # weight of middle-phalanx keypoints (finger posture)
-    palm_weight: float = 1.0  # weight of the palm (fixed by the root, so it only shows in the error)
-    weights: dict[str, float] = field(default_factory=dict)  # per-landmark overrides of the three above
-    # Root slack (m): how far the palm may shift (per root-frame axis) off where the
-    # wrist and palm_offset put it, so that a hand whose fingers cannot curl like the
-    # operator's still reaches the grasp (0: the root follows the wrist exactly).
-    root_slack: float = 0.0
-    root_slack_weight: float = 1.0  # cost of the shift per m^2, on the keypoint errors' scale
-    # Object clearance (m; offline, when the object's track is given): on frames where the
-    # operator's hand is clear of the object, the robot keeps as clear, up to this much
-    # (see manyhands.retarget.clearance); 0 turns it off.
-    clearance: float = 0.01
-    clearance_weight: float = 30.0  # cost per m^2 of clearance missing, on the keypoint errors' scale
-    # Smoothness alpha in alpha ||q_t - q_{t-1}||^2 (m^2 per rad^2): a 0.1 rad jump
-    # costs as much as 1.4 mm of fingertip error.
-    alpha: float = 2e-4
-    max_iters: int = 30  # offline iterations per frame (a warm start needs 2-6)
-    tol: float = 1e-5  # offline: stop when an accepted step moves no joint more than this (rad)
-    rtol: float = 1e-6  # offline: ... or when it lowers the cost by less than this fraction
-    # Offline: when a frame's weighted RMS keypoint error exceeds this (m) and 1.5x the
-    # previous frame's, cold starts are tried too (the source jumped).
-    rescue_error: float = 0.015
-    cold_iters: int = 100  # iterations for a frame without a warm start (each of three starts)
-    # Arm-mounted hands: the source world origin in the arm base frame (m); None:
-    # shift so that the first frame's root pose lands at the arm's home position.
-    arm_origin: tuple[float, float, float] | None = None
-    online_max_iters: int = 8  # online iterations per frame (bounds the time per frame)
-    online_tol: float = 2e-4  # online: the step tolerance (rad); 2e-4 rad moves a tip ~0.02 mm
-    online_rtol: float = 1e-4  # online: the relative-decrease tolerance
-    online_time_budget_ms: float | None = 1.5  # online: no new iteration once a frame took this long
-    pinch_threshold: float = 0.03  # dexpilot: thumb-finger distance (m) below which a pinch is enforced
-    pinch_distance: float = 0.005  # dexpilot: robot thumb-finger distance (m) aimed at during a pinch
-    pinch_weight: float = 4.0  # dexpilot: weight of a thumb-finger vector during a pinch (1 otherwise)
+    keypoint_weights: KeypointWeights = field(default_factory=KeypointWeights)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    online: OnlineConfig = field(default_factory=OnlineConfig)
+    pinch: PinchConfig = field(default_factory=PinchConfig)
+    root: RootConfig = field(default_factory=RootConfig)
+    object_clearance: ClearanceConfig = field(default_factory=ClearanceConfig)
+
+    def __init__(
+        self,
+        hand: str,
+        keypoints: tuple[tuple[str, str], ...] | None = None,
+        scale: float | None = None,
+        palm_offset: tuple[float, float, float] | None = None,
+        keypoint_weights: KeypointWeights | None = None,
+        solver: SolverConfig | None = None,
+        online: OnlineConfig | None = None,
+        pinch: PinchConfig | None = None,
+        root: RootConfig | None = None,
+        object_clearance: ClearanceConfig | None = None,
+        **flat: Any,
+    ) -> None:
+        given = {"keypoint_weights": keypoint_weights, "solver": solver, "online": online, "pinch": pinch,
+                 "root": root, "object_clearance": object_clearance}
+        groups = {name: value if value is not None else cls() for (name, cls), value in
+                  zip(_GROUPS.items(), given.values())}
+        changes: dict[str, dict[str, Any]] = {}
+        for key, value in flat.items():  # the flat keywords of earlier versions
+            if key not in FLAT_KEYS:
+                raise TypeError(f"RetargetConfig got an unexpected keyword argument {key!r}")
+            group, name = FLAT_KEYS[key]
+            changes.setdefault(group, {})[name] = value
+        for group, values in changes.items():
+            groups[group] = dataclasses.replace(groups[group], **values)
+        for name, value in (("hand", hand), ("keypoints", keypoints), ("scale", scale),
+                            ("palm_offset", palm_offset), *groups.items()):
+            object.__setattr__(self, name, value)
+        self.__post_init__()
 
     def __post_init__(self) -> None:
-        if not self.hand:
-            raise UserError("RetargetConfig.hand must name a hand")
-        for name in (
-            "tip_weight",
-            "middle_weight",
-            "palm_weight",
-            "alpha",
-            "pinch_threshold",
-            "pinch_distance",
-            "rescue_error",
-            "root_slack",
-            "root_slack_weight",
-            "clearance",
-            "clearance_weight",
-        ):
-            if getattr(self, name) < 0:
-                raise UserError(f"RetargetConfig.{name} must be >= 0, got {getattr(self, name)}")
-        if self.scale is not None and not self.scale > 0:
-            raise UserError(f"RetargetConfig.scale must be > 0, got {self.scale}")
-        if self.pinch_weight <= 0:
-            raise UserError(f"RetargetConfig.pinch_weight must be > 0, got {self.pinch_weight}")
-        for name in ("max_iters", "cold_iters", "online_max_iters"):
-            if int(getattr(self, name)) < 1:
-                raise UserError(f"RetargetConfig.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("tol", "rtol", "online_tol", "online_rtol"):
-            if not getattr(self, name) > 0:
-                raise UserError(f"RetargetConfig.{name} must be > 0, got {getattr(self, name)}")
-        if self.online_time_budget_ms is not None and self.online_time_budget_ms <= 0:
-            raise UserError("RetargetConfig.online_time_budget_ms must be > 0 or None")
-        if any(v is not None and len(v) != 3 for v in (self.palm_offset, self.arm_origin)):
-            raise UserError("RetargetConfig.palm_offset and arm_origin are 3-vectors")
-        for landmark, weight in self.weights.items():
-            if landmark not in LANDMARK_NAMES and landmark != "palm":
-                raise UserError(f"RetargetConfig.weights: unknown landmark {landmark!r}")
-            if weight < 0:
-                raise UserError(f"RetargetConfig.weights[{landmark!r}] must be >= 0, got {weight}")
+        _check(bool(self.hand), "RetargetConfig.hand must name a hand")
+        _check(self.scale is None or self.scale > 0, f"RetargetConfig.scale must be > 0, got {self.scale}")
+        _check(self.palm_offset is None or len(self.palm_offset) == 3, "RetargetConfig.palm_offset is a 3-vector")
+        for name, cls in _GROUPS.items():
+            _check(isinstance(getattr(self, name), cls), f"RetargetConfig.{name} must be a {cls.__name__}")
         if self.keypoints is not None:
-            if not self.keypoints:
-                raise UserError("RetargetConfig.keypoints is empty")
+            _check(bool(self.keypoints), "RetargetConfig.keypoints is empty")
             for pair in self.keypoints:
-                if len(pair) != 2:
-                    raise UserError(f"RetargetConfig.keypoints: {pair!r} is not a (site, landmark) pair")
-                if pair[1] not in LANDMARK_NAMES and pair[1] != "palm":
-                    raise UserError(f"RetargetConfig.keypoints: unknown landmark {pair[1]!r}")
-            if not any(lm == "palm" for _, lm in self.keypoints):
-                raise UserError("RetargetConfig.keypoints must include the palm (it anchors the root)")
+                _check(len(pair) == 2, f"RetargetConfig.keypoints: {pair!r} is not a (site, landmark) pair")
+                _check(pair[1] in LANDMARK_NAMES or pair[1] == "palm",
+                       f"RetargetConfig.keypoints: unknown landmark {pair[1]!r}")
+            _check(any(lm == "palm" for _, lm in self.keypoints),
+                   "RetargetConfig.keypoints must include the palm (it anchors the root)")
+
+    def __getattr__(self, name: str) -> Any:
+        """The earlier flat field names, read through to their group (``config.tol`` is ``config.solver.tol``)."""
+        if name in FLAT_KEYS:
+            group, field_name = FLAT_KEYS[name]
+            return getattr(getattr(self, group), field_name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     # ------------------------------------------------------------------ loading
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], what: str = "RetargetConfig") -> RetargetConfig:
-        """Build from a plain dict (YAML/JSON), rejecting unknown keys and values of the wrong type."""
+        """Build from a plain dict (YAML/JSON; nested groups or the flat keys), rejecting unknown keys and wrong types."""
         if not isinstance(data, dict):
             raise UserError(f"{what}: a retarget config is a mapping of field names")
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(map(str, set(data) - set(fields)))
+        top = {"hand", "keypoints", "scale", "palm_offset"}
+        unknown = sorted(map(str, set(data) - top - set(_GROUPS) - set(FLAT_KEYS)))
         if unknown:
             raise UserError(f"{what}: unknown fields {unknown}")
         if "hand" not in data:
             raise UserError(f"{what}: missing 'hand' (the registered hand it is for)")
-        out: dict[str, Any] = {}
-        for name, value in data.items():
-            kind = str(fields[name].type)
-            if value is None and kind.endswith("| None"):
-                out[name] = None
-            elif name == "hand":
-                if not isinstance(value, str):
-                    raise UserError(f"{what}: 'hand' must be a hand name, got {value!r:.60}")
-                out[name] = value
-            elif name == "keypoints":
-                out[name] = _keypoint_pairs(value, what)
-            elif name in ("palm_offset", "arm_origin"):
-                if not isinstance(value, list | tuple) or len(value) != 3:
-                    raise UserError(f"{what}: {name!r} must be three numbers, got {value!r:.60}")
-                out[name] = tuple(_number(v, f"{name}[{i}]", what) for i, v in enumerate(value))
-            elif name == "weights":
+        if not isinstance(data["hand"], str):
+            raise UserError(f"{what}: 'hand' must be a hand name, got {data['hand']!r:.60}")
+        out: dict[str, Any] = {"hand": data["hand"]}
+        if data.get("keypoints") is not None:
+            out["keypoints"] = _keypoint_pairs(data["keypoints"], what)
+        if data.get("scale") is not None:
+            out["scale"] = _number(data["scale"], "scale", what)
+        if data.get("palm_offset") is not None:
+            out["palm_offset"] = _vector(data["palm_offset"], "palm_offset", what)
+        groups: dict[str, dict[str, Any]] = {}
+        labels: dict[tuple[str, str], str] = {}  # a flat key's value is reported under the key the user wrote
+        for name in _GROUPS:
+            if name in data:
+                value = data[name]
                 if not isinstance(value, dict):
-                    raise UserError(f"{what}: 'weights' must map landmark names to numbers, got {value!r:.60}")
-                out[name] = {str(k): _number(v, f"weights[{k!r}]", what) for k, v in value.items()}
-            elif kind == "int":
-                out[name] = int(_number(value, name, what, integer=True))
-            else:  # float and float | None fields
-                out[name] = _number(value, name, what)
+                    raise UserError(f"{what}: {name!r} must be a mapping of its fields, got {value!r:.60}")
+                groups[name] = dict(value)
+        for key, (group, name) in FLAT_KEYS.items():
+            if key in data:
+                if name in groups.get(group, {}):
+                    raise UserError(f"{what}: {key!r} and {group}.{name} give the same setting twice")
+                groups.setdefault(group, {})[name] = data[key]
+                labels[group, name] = key
+        for group, values in groups.items():
+            out[group] = _group_from_dict(_GROUPS[group], values, group, what, labels)
         return cls(**out)
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> RetargetConfig:
-        """Load a config from a YAML file whose keys are the field names."""
+        """Load a config from a YAML file (the nested groups, or the earlier flat field names)."""
         from manyhands.config_files import load_yaml
 
         data = load_yaml(path, "retarget config")
         return cls.from_dict(data if data is not None else {}, f"retarget config {str(path)!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-dict form (round-trips through :meth:`from_dict`)."""
+        """Plain-dict form with nested groups (round-trips through :meth:`from_dict`)."""
         out = dataclasses.asdict(self)
-        if self.keypoints is not None:
-            out["keypoints"] = [list(p) for p in self.keypoints]
+        for key in ("keypoints", "palm_offset"):
+            if out[key] is not None:
+                out[key] = [list(p) if isinstance(p, tuple) else p for p in out[key]]
+        if out["root"]["arm_origin"] is not None:
+            out["root"]["arm_origin"] = list(out["root"]["arm_origin"])
         return out
 
     # -------------------------------------------------------------- defaults
@@ -232,12 +381,46 @@ class RetargetConfig:
         return dataclasses.replace(self, keypoints=keypoints, scale=scale, palm_offset=tuple(offset))
 
     def weight_of(self, landmark: str) -> float:
-        """Weight of a keypoint by its landmark (overrides first, then tip / palm / middle)."""
-        if landmark in self.weights:
-            return self.weights[landmark]
-        if landmark == "palm":
-            return self.palm_weight
-        return self.tip_weight if is_tip(landmark) else self.middle_weight
+        """Weight of a keypoint by its landmark (see :meth:`KeypointWeights.of`)."""
+        return self.keypoint_weights.of(landmark)
+
+
+def _group_from_dict(
+    cls: type, values: dict[str, Any], group: str, what: str, labels: dict[tuple[str, str], str]
+) -> Any:
+    """One group's dataclass from a dict, each value checked against the field's type."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(map(str, set(values) - set(fields)))
+    if unknown:
+        raise UserError(f"{what}: unknown fields {unknown} in {group!r}")
+    hints = typing.get_type_hints(cls)
+    out: dict[str, Any] = {}
+    for name, value in values.items():
+        label = labels.get((group, name), f"{group}.{name}")
+        hint = hints[name]
+        optional = isinstance(hint, types.UnionType) and type(None) in typing.get_args(hint)
+        if optional:
+            hint = next(a for a in typing.get_args(hint) if a is not type(None))
+        if value is None and optional:
+            out[name] = None
+        elif hint is int:
+            out[name] = int(_number(value, label, what, integer=True))
+        elif hint is float:
+            out[name] = _number(value, label, what)
+        elif typing.get_origin(hint) is dict:  # landmark -> weight
+            if not isinstance(value, dict):
+                raise UserError(f"{what}: {label!r} must map landmark names to numbers, got {value!r:.60}")
+            out[name] = {str(k): _number(v, f"{label}[{k!r}]", what) for k, v in value.items()}
+        else:  # a 3-vector
+            out[name] = _vector(value, label, what)
+    return cls(**out)
+
+
+def _vector(value: Any, name: str, what: str) -> tuple[float, float, float]:
+    """Three finite numbers."""
+    if not isinstance(value, list | tuple) or len(value) != 3:
+        raise UserError(f"{what}: {name!r} must be three numbers, got {value!r:.60}")
+    return tuple(_number(v, f"{name}[{i}]", what) for i, v in enumerate(value))
 
 
 def _number(value: Any, name: str, what: str, integer: bool = False) -> float:
@@ -265,76 +448,3 @@ def _keypoint_pairs(value: Any, what: str) -> tuple[tuple[str, str], ...]:
             raise UserError(f"{what}: keypoint {pair!r:.60} is not a [site, landmark] pair of names")
         pairs.append((pair[0], pair[1]))
     return tuple(pairs)
-
-
-def human_flat_keypoints(operator: HandShape | None = None) -> dict[str, np.ndarray]:
-    """An operator's (default: the average one's) flat hand: every landmark and the palm centre (3,) in the wrist frame."""
-    from manyhands.hand.kinematics import forward_kinematics
-    from manyhands.hand.limits import flat_pose
-    from manyhands.retarget.optimizer import palm_point
-
-    shape = operator if operator is not None else HandShape()
-    landmarks = forward_kinematics(shape.rest_skeleton(), flat_pose()[None])[0]
-    out = {name: landmarks[i] for i, name in enumerate(LANDMARK_NAMES)}
-    out["palm"] = palm_point(landmarks[None])[0]
-    return out
-
-
-def robot_flat_keypoints(hand: RobotHand, keypoints: tuple[tuple[str, str], ...]) -> dict[str, np.ndarray]:
-    """The robot's keypoints (3,) in its root frame at its rest pose (qpos0 moved into the joint ranges), by landmark."""
-    import mujoco
-
-    model = hand.compile()
-    data = mujoco.MjData(model)
-    limited = model.jnt_limited.astype(bool) & (model.jnt_type >= int(mujoco.mjtJoint.mjJNT_SLIDE))
-    qpos = model.qpos0.copy()
-    adr = model.jnt_qposadr[limited]
-    qpos[adr] = np.clip(qpos[adr], model.jnt_range[limited, 0], model.jnt_range[limited, 1])
-    data.qpos[:] = qpos
-    mujoco.mj_kinematics(model, data)
-    root = model.body(hand.root_body).id
-    pos, rot = data.xpos[root], data.xmat[root].reshape(3, 3)
-    return {lm: (data.site(s).xpos - pos) @ rot for s, lm in keypoints}
-
-
-def default_scale(
-    hand: RobotHand, keypoints: tuple[tuple[str, str], ...], operator: HandShape | None = None
-) -> float:
-    """Robot over human (``operator``, default the average) palm-to-middle-tip length at the flat pose, rounded to 0.01."""
-    if "middle_tip" not in {lm for _, lm in keypoints}:
-        return 1.0
-    robot = robot_flat_keypoints(hand, keypoints)
-    human = human_flat_keypoints(operator)
-    ratio = np.linalg.norm(robot["middle_tip"] - robot["palm"]) / np.linalg.norm(
-        human["middle_tip"] - human["palm"]
-    )
-    return round(float(ratio), 2)
-
-
-def default_palm_offset(
-    hand: RobotHand,
-    keypoints: tuple[tuple[str, str], ...],
-    scale: float,
-    weights: list[float],
-    operator: HandShape | None = None,
-) -> tuple[float, float, float]:
-    """Weighted mean mismatch of the flat hands' finger keypoints about their palms, rounded to 0.1 mm.
-
-    Hands define their palm site differently (the Allegro's and SVH's sit in the
-    finger plane or on the back, the human's on the palmar surface), so matching
-    palm site to palm centre would leave every finger keypoint 1-2 cm off even at
-    the flat pose; this offset (root frame) removes that constant part.
-    """
-    robot = robot_flat_keypoints(hand, keypoints)
-    human = human_flat_keypoints(operator)
-    diffs, ws = [], []
-    for (_, lm), w in zip(keypoints, weights):
-        # The thumb is left out: thumb bases differ most between hands, and the offset
-        # is meant to fix where the finger plane sits, not to compromise with the thumb.
-        if lm != "palm" and landmark_finger(lm) != "thumb" and w > 0:
-            diffs.append(robot[lm] - robot["palm"] - scale * (human[lm] - human["palm"]))
-            ws.append(w)
-    if not ws:
-        return (0.0, 0.0, 0.0)
-    offset = np.average(np.array(diffs), axis=0, weights=np.array(ws))
-    return tuple(round(float(v), 4) for v in offset)

@@ -3,8 +3,8 @@
 Each frame: fit the wrist frame to the palm landmarks (Kabsch, as the offline
 path does for landmark sources), express the landmarks in it, build the mode's
 residual targets, and run a few warm-started projected Levenberg-Marquardt
-iterations of :class:`~manyhands.retarget.optimizer.KeypointProblem`, stopping at
-``config.online_max_iters`` iterations or ``config.online_time_budget_ms``,
+iterations of :class:`~manyhands.retarget.problem.KeypointProblem`, stopping at
+``config.online.max_iters`` iterations or ``config.online.time_budget_ms``,
 whichever comes first (the time per frame is bounded; a cold frame -- the first,
 or the first after :meth:`OnlineRetargeter.reset` -- tries three starts within
 ten times that budget).
@@ -15,11 +15,15 @@ Modes (the costs the peers offer; ``s`` = ``config.scale``):
 * ``vector`` -- wrist-to-keypoint vectors (tips and middle phalanges) scaled by
   ``s`` (the robot's root is the human wrist, so a wrist-anchored vector is a
   root-frame position), plus middle-phalanx-to-tip vectors (finger shape).
-* ``dexpilot`` -- ``vector`` plus thumb-tip-to-fingertip vectors: scaled as
-  usual when the human thumb and finger are apart, but when they are closer than
-  ``config.pinch_threshold`` the robot is asked to bring them to
-  ``config.pinch_distance`` with weight ``config.pinch_weight`` (DexPilot's pinch
-  term), so a human pinch becomes a robot pinch even on a bigger hand.
+* ``dexpilot`` -- ``vector`` plus thumb-tip-to-fingertip vectors, switched as
+  DexPilot does: scaled as usual while the human thumb and finger are apart; once
+  they come closer than ``config.pinch.threshold`` the pair is pinching, and the
+  robot is asked to bring them to ``config.pinch.distance`` with weight
+  ``config.pinch.weight``, until they part beyond ``config.pinch.release``
+  (hysteresis: a pair hovering at the threshold does not flicker between the two
+  targets from frame to frame). A human pinch so becomes a robot pinch even on a
+  bigger hand. (DexPilot's second set of vectors, between two fingers pinching
+  the thumb at once, is not included.)
 
 ``position`` is the default: on the synthetic streams of
 ``benchmarks/retarget_speed.py`` it has the lowest keypoint error on every hand at
@@ -40,10 +44,12 @@ import numpy as np
 
 from manyhands.errors import UserError
 from manyhands.hand.fitting import mirror_left
+from manyhands.hand.palm import palm_point, wrist_frame_one
 from manyhands.hand.skeleton import LANDMARK_NAMES, N_LANDMARKS
 from manyhands.retarget.config import MODES, RetargetConfig
 from manyhands.retarget.kinematics import HandKinematics
-from manyhands.retarget.optimizer import KeypointProblem, RetargetResult, palm_point, wrist_frame_one
+from manyhands.retarget.problem import DAMPING_START, KeypointProblem
+from manyhands.retarget.trajectory import RetargetResult
 from manyhands.robots.base import RobotHand
 
 _LM_INDEX = {name: i for i, name in enumerate(LANDMARK_NAMES)}
@@ -95,31 +101,32 @@ class OnlineRetargeter:
                 mid = "thumb_mcp" if finger == "thumb" else f"{finger}_pip"
                 tip = f"{finger}_tip"
                 if mid in k_of and tip in k_of:
-                    rows.append((k_of[tip], k_of[mid], cfg.middle_weight, "vector"))
+                    rows.append((k_of[tip], k_of[mid], cfg.keypoint_weights.middle, "vector"))
         if mode == "dexpilot" and "thumb_tip" in k_of:
             for finger in self.hand.fingers[1:]:
                 if f"{finger}_tip" in k_of:
-                    rows.append((k_of[f"{finger}_tip"], k_of["thumb_tip"], cfg.tip_weight, "pinch"))
+                    rows.append((k_of[f"{finger}_tip"], k_of["thumb_tip"], cfg.keypoint_weights.tip, "pinch"))
         task, origin, weights, kinds = zip(*rows)
         self._task, self._origin = np.array(task), np.array(origin)
         self._kinds = np.array(kinds)
         self._base_weights = np.array(weights, dtype=float)
         self._pinch_rows = np.flatnonzero(self._kinds == "pinch")
-        self.problem = KeypointProblem(kin, task, origin, weights, cfg.alpha)
+        self.problem = KeypointProblem(kin, task, origin, weights, cfg.solver.alpha)
         self._x_default = kin.default_free()
         # Where the source palm centre maps (robot palm site + the per-hand offset).
         self.anchor = self.problem.local_positions(self._x_default)[self._palm_k] + np.asarray(
             cfg.palm_offset
         )
         self.joint_names: tuple[str, ...] = kin.joint_names
-        self.last: OnlineFrame | None = None
-        self._x_prev: np.ndarray | None = None
+        wrist_frame_one(np.zeros((N_LANDMARKS, 3)))  # load the compiled palm fit now, not in the first frame
+        self.reset()
 
     def reset(self) -> None:
         """Forget the previous frame (the next one starts cold, from the rest pose and two curled poses)."""
-        self._x_prev = None
-        self.last = None
-        self.problem.reset()
+        self._x_prev: np.ndarray | None = None
+        self._damping = DAMPING_START
+        self._pinching = np.zeros(len(self._pinch_rows), dtype=bool)  # DexPilot's switch, per thumb-finger pair
+        self.last: OnlineFrame | None = None
 
     # --------------------------------------------------------------- targets
 
@@ -141,7 +148,7 @@ class OnlineRetargeter:
         return points
 
     def targets(self, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Residual targets (R, 3) and weights (R,) of the mode for one frame of landmarks."""
+        """Residual targets (R, 3) and weights (R,) of the mode for one frame of landmarks (advances the pinch switch)."""
         local, palm = self.local_landmarks(landmarks)
         return self._targets(self._source_points(local, palm), palm)
 
@@ -159,12 +166,14 @@ class OnlineRetargeter:
         if self._pinch_rows.size:
             vec = src[task[self._pinch_rows]] - src[origin[self._pinch_rows]]
             dist = np.linalg.norm(vec, axis=1)
-            pinch = dist < cfg.pinch_threshold
+            # Hysteresis: a pair starts pinching below the threshold and stops only above the release distance.
+            pinch = np.where(self._pinching, dist <= cfg.pinch.release, dist < cfg.pinch.threshold)
+            self._pinching = pinch
             if pinch.any():
                 rows = self._pinch_rows[pinch]
                 unit = vec[pinch] / np.maximum(dist[pinch], 1e-9)[:, None]
-                out[rows] = cfg.pinch_distance * unit
-                weights[rows] = cfg.pinch_weight * cfg.tip_weight
+                out[rows] = cfg.pinch.distance * unit
+                weights[rows] = cfg.pinch.weight * cfg.keypoint_weights.tip
         return out, weights
 
     # ----------------------------------------------------------------- solve
@@ -176,31 +185,22 @@ class OnlineRetargeter:
         local, palm = self.local_landmarks(landmarks)
         src = self._source_points(local, palm)
         targets, weights = self._targets(src, palm)
-        budget = cfg.online_time_budget_ms
-        deadline = None if budget is None else start + 1e-3 * budget
+        online = cfg.online
+        budget = online.time_budget_ms
         if self._x_prev is None:
             sol = self.problem.solve_multistart(
-                self.problem.cold_starts(),
-                targets,
-                None,
-                weights,
-                max_iters=cfg.cold_iters,
-                tol=cfg.online_tol,
-                rtol=cfg.online_rtol,
+                self.problem.cold_starts(), targets, None, weights, damping=self._damping,
+                max_iters=cfg.solver.cold_iters, tol=online.tol, rtol=online.rtol,
                 # A cold frame (the first, or after reset) may take ten frames' budget.
                 deadline=None if budget is None else start + 1e-2 * budget,
             )
         else:
             sol = self.problem.solve(
-                self._x_prev,
-                targets,
-                self._x_prev,
-                weights,
-                max_iters=cfg.online_max_iters,
-                tol=cfg.online_tol,
-                rtol=cfg.online_rtol,
-                deadline=deadline,
+                self._x_prev, targets, self._x_prev, weights, damping=self._damping,
+                max_iters=online.max_iters, tol=online.tol, rtol=online.rtol,
+                deadline=None if budget is None else start + 1e-3 * budget,
             )
+        self._damping = sol.damping
         self._x_prev = sol.x
         q = self.problem.kin.full(sol.x)
         ms = 1e3 * (time.perf_counter() - start)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from manyhands.errors import UserError
+from manyhands.sim.action_codec import ActionCodec
 
 # Per-step info entries kept (booleans of the task's judgement).
 INFO_KEYS = ("success", "stage1", "stage2", "unstable")
@@ -39,15 +40,24 @@ class ReplayResult:
     extra: dict = field(default_factory=dict)
 
 
-def replay_actions(env, seed: int | None, actions: np.ndarray, qpos_ids: np.ndarray) -> ReplayResult:
+def replay_actions(
+    env, seed: int | None, actions: np.ndarray, qpos_ids: np.ndarray, codec: ActionCodec | None = None
+) -> ReplayResult:
     """Reset ``env`` (a gymnasium env, wrapped or not) with ``seed`` and step ``actions`` (T, n_act) open loop.
 
     ``qpos_ids``: qpos addresses of the robot joints to record (root, then fingers).
+    ``codec``: the action mapping the actions were computed for
+    (``TranslatedActions.codec``); replaying them in an env that decodes
+    differently is refused rather than run.
     """
     raw = env.unwrapped
+    env_codec = ActionCodec.from_env(env)
+    if codec is not None and codec != env_codec:
+        raise UserError("these actions were computed for another action mapping than this env's "
+                        "(scaling, ranges or limits differ); translate them again for this env")
     actions = np.asarray(actions)
-    if actions.ndim != 2 or actions.shape[1] != raw.action_space.shape[0]:
-        raise UserError(f"actions must be (T, {raw.action_space.shape[0]}), got {actions.shape}")
+    if actions.ndim != 2 or actions.shape[1] != env_codec.n_actions:
+        raise UserError(f"actions must be (T, {env_codec.n_actions}), got {actions.shape}")
     n = len(actions)
     obs, info = env.reset(seed=seed)
     observations = np.empty((n + 1, obs.shape[0]), dtype=np.float32)

@@ -3,7 +3,7 @@
 Per (episode, hand) -- the unit of work of the process pool:
 
 1. read the episode (a corrupt file fails alone, with its reason, the folder goes on);
-2. the customized hand's keypoint tracks (:mod:`manyhands.retarget.source`);
+2. the customized hand's keypoint tracks (:mod:`manyhands.retarget.episode_keypoints`);
 3. keypoint retargeting to the hand (:func:`retarget_source`, the one place that
    talks to the retargeting optimizer);
 4. low-pass filter, inverse dynamics and env actions (:mod:`manyhands.retarget.actions`);
@@ -44,8 +44,8 @@ from manyhands.retarget.actions import (
     compute_actions,
     tracking_error,
 )
+from manyhands.retarget.episode_keypoints import SourceTrajectory, extract_source, rebuild_scene, task_kwargs
 from manyhands.retarget.replay import ReplayResult, replay_actions
-from manyhands.retarget.source import SourceTrajectory, extract_source, rebuild_scene, task_kwargs
 
 DEFAULT_HANDS: tuple[str, ...] = ("allegro", "svh", "adroit")
 
@@ -135,13 +135,13 @@ class TranslationFailure:
 def retarget_source(source: SourceTrajectory, env, robot: RobotModel, config=None) -> tuple[np.ndarray, np.ndarray]:
     """Retarget the source tracks to ``env``'s hand: joint trajectory (N, n_joints) in ``robot`` order, keypoint error (N, K) m.
 
-    The one adapter to :func:`manyhands.retarget.optimizer.retarget_trajectory`.
+    The one adapter to :func:`manyhands.retarget.trajectory.retarget_trajectory`.
     That optimizer works on the hand alone (its root body at the hand model's
     own rest pose), the source lives in the task scene, whose root body sits
     at the task's start wrist pose: the tracks are moved into the hand model's
     frame first, so the root joint values it returns are the scene's too.
     """
-    from manyhands.retarget.optimizer import retarget_trajectory
+    from manyhands.retarget.trajectory import retarget_trajectory
 
     hand = env.hand
     o_s, r_s = _root_rest_pose(env.model, hand.root_body)
@@ -250,7 +250,7 @@ def translate_episode(path: str | Path, hand: str, config: TranslateConfig | Non
     timings["actions"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    replay = replay_actions(env, meta.seed, translated.actions, robot.qpos_ids)
+    replay = replay_actions(env, meta.seed, translated.actions, robot.qpos_ids, translated.codec)
     timings["replay"] = time.perf_counter() - t0
     n = len(replay.robot_qpos)
     tracking = tracking_error(replay.robot_qpos, translated.qpos[:n])

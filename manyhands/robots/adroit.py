@@ -7,7 +7,7 @@ keep only the hand (the ``wrist`` body subtree: table, object, target, mocap
 and forearm are dropped) and attach it under our 6-DoF root (the forearm's
 ARTx..ARRz slides and hinges are replaced by ``root_tx``..``root_rz`` with
 ``<joint>_act`` position actuators). This goes through the same add-a-hand
-machinery as any YAML hand (:mod:`manyhands.robots.custom_hand`).
+machinery as any YAML hand (:mod:`manyhands.robots.from_yaml`).
 
 What is kept: Adroit's 22 finger joints, its 22 finger actuators (position
 servos kp = 1 with its joint damping 0.05, as DAPG trained them), its tendons
@@ -38,7 +38,7 @@ from __future__ import annotations
 
 from manyhands.robots import mjcf_utils as mu
 from manyhands.robots.base import RobotHand
-from manyhands.robots.custom_hand import (
+from manyhands.robots.from_yaml import (
     CouplingConfig,
     HandConfig,
     KeypointConfig,

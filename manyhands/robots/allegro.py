@@ -1,6 +1,6 @@
 """Allegro hand v4 (Wonik Robotics), right, 16 DoF, built with MjSpec from published figures.
 
-Source of figures: ``/work/shared/ROBOT_FIGURES.md`` (read from dexsuite/dex-urdf
+Source of figures: ``docs/robot_figures.md#allegro`` (read from dexsuite/dex-urdf
 ``robots/hands/allegro_hand/allegro_hand_right.urdf``): joint origins (xyz + rpy),
 axes, limits, link masses and collision box sizes. No file of that description
 is copied; the model is rebuilt here from the numbers.
@@ -231,7 +231,7 @@ def build_allegro(
         keypoints=parts.keypoints,
         mounting="flying",
         description="Allegro hand v4, right, 16 DoF (Wonik Robotics); primitive collision shapes",
-        extra={"mass": parts.mass, "source": "ROBOT_FIGURES.md: dex-urdf allegro_hand_right.urdf"},
+        extra={"mass": parts.mass, "source": "docs/robot_figures.md#allegro: dex-urdf allegro_hand_right.urdf"},
     )
 
 

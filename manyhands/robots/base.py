@@ -28,7 +28,7 @@ ROOT_BODY = "hand_root"
 ROOT_JOINTS: tuple[str, ...] = ("root_tx", "root_ty", "root_tz", "root_rx", "root_ry", "root_rz")
 PALM_SITE = "palm"
 
-# Palm-velocity limits of the flying hands (DESIGN.md §3).
+# Palm-velocity limits of the flying hands (the paper's code, docs/hands.md).
 PALM_LINEAR_SPEED = 1.0  # m/s
 PALM_ANGULAR_SPEED = 1.57  # rad/s
 

@@ -9,10 +9,10 @@ retargeting. Built with ``MjSpec`` from :class:`~manyhands.hand.shape.RestSkelet
   exactly the rotation order of :func:`manyhands.hand.kinematics.joint_rotations`),
   so nq = 51;
 * palm: one box per non-thumb metacarpal (half-thickness 11 mm), fingers: capsules
-  of radius 10 mm between consecutive joints (DESIGN.md §3, from the paper's code);
+  of radius 10 mm between consecutive joints (from the paper's code, docs/hands.md#customized-customized);
 * sites named after the 21 MediaPipe landmarks, plus ``palm``;
 * no self-collision (hand geoms collide with the world only, via contype/conaffinity);
-* one position (PD) actuator per DoF (kp 1 N m/rad, damping ratio 1, DESIGN.md §5).
+* one position (PD) actuator per DoF (kp 1 N m/rad, damping ratio 1, docs/feasibility.md).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import numpy as np
 
 from manyhands.geometry import mat_to_quat
 from manyhands.hand.limits import POSE_LOWER, POSE_UPPER
+from manyhands.hand.palm import PALM_HALF_THICKNESS, palm_centre
 from manyhands.hand.shape import HandShape, RestSkeleton
 from manyhands.hand.skeleton import (
     BASE_LANDMARKS,
@@ -35,7 +36,6 @@ from manyhands.hand.skeleton import (
 )
 from manyhands.robots.base import Keypoint, RobotHand, add_flying_root
 
-PALM_HALF_THICKNESS = 0.011
 FINGER_RADIUS = 0.010
 DENSITY = 1000.0  # kg/m^3, about that of soft tissue
 FINGER_KP = 1.0
@@ -84,8 +84,7 @@ def _add_palm(root: mujoco.MjsBody, skeleton: RestSkeleton) -> None:
         contype=HAND_CONTYPE,
         conaffinity=HAND_CONAFFINITY,
     )
-    palm_centre = np.r_[bases[1:].mean(axis=0)[:2] * np.array([0.55, 1.0]), -PALM_HALF_THICKNESS]
-    root.add_site(name="palm", pos=palm_centre, size=[0.008, 0, 0], rgba=[0.2, 0.8, 0.2, 0.6])
+    root.add_site(name="palm", pos=palm_centre(bases[1:]), size=[0.008, 0, 0], rgba=[0.2, 0.8, 0.2, 0.6])
     root.add_site(name=LANDMARK_NAMES[0], pos=[0, 0, 0], size=[0.006, 0, 0], rgba=[0.9, 0.1, 0.1, 0.8])
 
 

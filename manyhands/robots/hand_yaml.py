@@ -2,7 +2,7 @@
 
 YAML gives whatever the user typed: a string where a list is expected would be
 iterated letter by letter (``no joint named 'r'``), ``multiplier: abc`` would
-reach MuJoCo. :mod:`manyhands.robots.custom_hand` reads every field through these.
+reach MuJoCo. :mod:`manyhands.robots.from_yaml` reads every field through these.
 """
 
 from __future__ import annotations

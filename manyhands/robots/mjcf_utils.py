@@ -24,14 +24,14 @@ import mujoco
 import numpy as np
 
 from manyhands.errors import UserError
-from manyhands.geometry import mat_to_quat
+from manyhands.geometry import axis_angle_quat, mat_to_quat, quat_conj, quat_mul, quat_rotate
 
 GROUP_VISUAL = 2
 GROUP_COLLISION = 3
 GROUP_SITE = 4
 
-# Solver settings for a hand simulated on its own (DESIGN.md §5: values that
-# worked for the customized hand). Scenes may override them.
+# Solver settings for a hand simulated on its own (values that worked for the
+# customized hand in the feasibility run, docs/feasibility.md). Scenes may override them.
 STANDALONE_TIMESTEP = 0.004
 STANDALONE_ITERATIONS = 50
 
@@ -42,33 +42,6 @@ _BENIGN_ATTACH_WARNINGS = ("Attaching a spec with an empty prefix", "Attach conf
 
 
 # --------------------------------------------------------------------------- poses
-def quat_mul(a: Sequence[float], b: Sequence[float]) -> np.ndarray:
-    """Hamilton product a*b of two w-x-y-z quaternions."""
-    out = np.zeros(4)
-    mujoco.mju_mulQuat(out, np.asarray(a, float), np.asarray(b, float))
-    return out
-
-
-def quat_conj(q: Sequence[float]) -> np.ndarray:
-    """Conjugate (inverse for a unit quaternion)."""
-    q = np.asarray(q, float)
-    return np.array([q[0], -q[1], -q[2], -q[3]])
-
-
-def quat_rotate(q: Sequence[float], v: Sequence[float]) -> np.ndarray:
-    """Rotate vector v by quaternion q."""
-    out = np.zeros(3)
-    mujoco.mju_rotVecQuat(out, np.asarray(v, float), np.asarray(q, float))
-    return out
-
-
-def axis_angle_quat(axis: Sequence[float], angle: float) -> np.ndarray:
-    """Quaternion of a rotation by ``angle`` (rad) about ``axis``."""
-    out = np.zeros(4)
-    mujoco.mju_axisAngle2Quat(out, np.asarray(axis, float), float(angle))
-    return out
-
-
 def rpy_to_quat(rpy: Sequence[float]) -> np.ndarray:
     """URDF roll-pitch-yaw (fixed axes x, then y, then z) to a w-x-y-z quaternion."""
     r, p, y = (float(a) for a in rpy)

@@ -1,6 +1,6 @@
 """Schunk SVH five-finger hand, right: 9 actuated DoF driving 20 joints, built with MjSpec.
 
-Source of figures: ``/work/shared/ROBOT_FIGURES.md`` (read from dexsuite/dex-urdf
+Source of figures: ``docs/robot_figures.md#schunk-svh`` (read from dexsuite/dex-urdf
 ``robots/hands/schunk_hand/schunk_svh_hand_right.urdf``): joint origins (xyz +
 rpy), axes, limits, mimic multipliers and the listed link masses. The
 description itself is not copied. Masses it does not list and all collision
@@ -264,5 +264,5 @@ def build_svh(
         couplings=couplings(),
         mounting="flying",
         description="Schunk SVH, right: 9 actuated DoF driving 20 joints; primitive collision shapes",
-        extra={"source": "ROBOT_FIGURES.md: dex-urdf schunk_svh_hand_right.urdf"},
+        extra={"source": "docs/robot_figures.md#schunk-svh: dex-urdf schunk_svh_hand_right.urdf"},
     )

@@ -1,6 +1,6 @@
 """UFactory xArm6 arm, alone or carrying the Allegro hand (the paper's real robot), built with MjSpec.
 
-Source of figures: ``/work/shared/ROBOT_FIGURES.md`` (read from yzqin/dex-hand-teleop
+Source of figures: ``docs/robot_figures.md#xarm6`` (read from yzqin/dex-hand-teleop
 ``assets/robot/xarm6_description/xarm6.urdf`` and ``xarm6_allegro.urdf``): joint
 origins (xyz + rpy), axes, limits and link masses; the Allegro hand sits on the
 flange through a fixed joint link6 -> base_link at xyz (0, 0, 0.095), rpy (0, 0, pi),
@@ -49,7 +49,7 @@ KP = (2000.0, 2000.0, 1500.0, 1000.0, 1000.0, 500.0)  # N m/rad, est.
 TORQUE_LIMIT = (50.0, 50.0, 32.0, 32.0, 32.0, 20.0)  # N m, est.
 ARMATURE = 0.1  # kg m^2, reflected rotor inertia of a harmonic drive, est.
 JOINT_DAMPING = 1.0  # N m s/rad, est.
-# Allegro base_link on the flange (ROBOT_FIGURES.md, xarm6_allegro.urdf).
+# Allegro base_link on the flange (docs/robot_figures.md#xarm6, xarm6_allegro.urdf).
 HAND_MOUNT_POS = (0.0, 0.0, 0.095)
 HAND_MOUNT_RPY = (0.0, 0.0, 3.1416)
 EE_SITE = "ee"
@@ -166,6 +166,6 @@ def build_xarm6_allegro(
             "flange_body": arm.flange_body,
             "arm_base_body": arm.base_body,
             "arm_joints": arm.joints,
-            "source": "ROBOT_FIGURES.md: dex-hand-teleop xarm6.urdf, xarm6_allegro.urdf",
+            "source": "docs/robot_figures.md#xarm6: dex-hand-teleop xarm6.urdf, xarm6_allegro.urdf",
         },
     )

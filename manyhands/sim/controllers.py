@@ -4,11 +4,11 @@
   velocities by damped least squares (DLS) on the palm site's Jacobian over the
   root joints. One code path serves the flying hands (6 root joints: 3 slides, 3
   hinges) and the arm-mounted hand (6 arm joints).
+  :class:`DampedLeastSquares` is that solve alone (the action codec uses it).
 * :func:`solve_pose_ik` -- DLS inverse kinematics to a site pose (the arm's start pose).
-* :class:`LowPassFilter` -- first-order low-pass filter of teleop targets
-  (the paper: 5 Hz cutoff at 50 Hz).
-* :class:`ConfidenceWeightedPD` -- the teleop control law u = p Kp e + Kd de/dt of
-  the paper, realised with MuJoCo's implicit position actuators.
+
+The teleop target filter lives in :mod:`manyhands.filters`, the teleop PD law in
+:mod:`manyhands.sim.teleop_driver`.
 """
 
 from __future__ import annotations
@@ -18,8 +18,6 @@ import math
 import mujoco
 import numpy as np
 
-from manyhands.errors import UserError
-
 
 def dls_solve(jac: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
     """Joint step ``dq = J^T (J J^T + damping^2 I)^-1 err`` (damped least squares)."""
@@ -28,29 +26,72 @@ def dls_solve(jac: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
     return jac.T @ np.linalg.solve(jjt, err)
 
 
-class PalmVelocityController:
-    """Maps a palm twist ``[v (m/s), w (rad/s)]`` in the world frame to root joint velocities.
+# Damping of the palm twist -> root velocity solve: small next to the Jacobian's
+# singular values away from singularities, so it only bites near them.
+PALM_DLS_DAMPING = 0.01
 
-    ``dof_ids`` are the velocity indices of the root joints (all 1-DoF). Every
-    buffer is allocated once, and the small products and the 6 x 6 solve go
-    through MuJoCo's own routines, which cost less per call than numpy's at
+
+class DampedLeastSquares:
+    """``dq = J^T (J J^T + d^2 I)^-1 w`` for a (6, n) Jacobian, and its inverse.
+
+    Every buffer is allocated once, and the small products and the 6 x 6 solve
+    go through MuJoCo's own routines, which cost less per call than numpy's at
     this size (this runs every control step).
     """
 
-    def __init__(self, model: mujoco.MjModel, site_id: int, dof_ids: np.ndarray, damping: float = 0.01) -> None:
+    def __init__(self, damping: float = PALM_DLS_DAMPING) -> None:
+        self.damping = float(damping)
+        self._jjt = np.empty((6, 6))
+        self._reg = np.eye(6) * self.damping**2
+        self._x = np.empty(6)
+
+    def solve(self, jac: np.ndarray, twist: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Joint velocities (n,) that best produce ``twist`` (6,) through ``jac`` (6, n); ``out``: an (n,) float64 buffer."""
+        if jac.dtype != np.float64 or not jac.flags.c_contiguous:
+            jac = np.ascontiguousarray(jac, dtype=np.float64)  # MuJoCo's routines take dense float64
+        if twist.dtype != np.float64 or not twist.flags.c_contiguous:
+            twist = np.ascontiguousarray(twist, dtype=np.float64)
+        jjt = self._jjt
+        mujoco.mju_mulMatMatT(jjt, jac, jac)
+        jjt += self._reg
+        mujoco.mju_cholFactor(jjt, 0.0)
+        mujoco.mju_cholSolve(self._x, jjt, twist)
+        if out is None:
+            out = np.empty(jac.shape[1])
+        mujoco.mju_mulMatTVec(out, jac, self._x)
+        return out
+
+    def twist_for(self, jac: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """The twist whose :meth:`solve` image is ``dq`` (exactly when the square ``jac`` is regular)."""
+        # solve maps w -> J^T (J J^T + d^2 I)^-1 w; invert it: w = (J J^T + d^2 I) J^-T dq.
+        try:
+            x = np.linalg.solve(jac.T, dq)
+        except np.linalg.LinAlgError:  # a singular palm Jacobian: the least-squares twist
+            x = np.linalg.lstsq(jac.T, dq, rcond=None)[0]
+        return jac @ (jac.T @ x) + self.damping**2 * x
+
+
+class PalmVelocityController:
+    """Maps a palm twist ``[v (m/s), w (rad/s)]`` in the world frame to root joint velocities.
+
+    ``dof_ids`` are the velocity indices of the root joints (all 1-DoF); the
+    solve is :class:`DampedLeastSquares` on the palm site's Jacobian.
+    """
+
+    def __init__(
+        self, model: mujoco.MjModel, site_id: int, dof_ids: np.ndarray, damping: float = PALM_DLS_DAMPING
+    ) -> None:
         self.model = model
         self.site_id = int(site_id)
         self.dof_ids = np.asarray(dof_ids, dtype=np.intp)
-        self.damping = float(damping)
+        self.dls = DampedLeastSquares(damping)
+        self.damping = self.dls.damping
         self._jac = np.zeros((6, model.nv))
         self._jacp, self._jacr = self._jac[:3], self._jac[3:]
         # A contiguous block of DoFs is sliced (a view) instead of gathered.
         d = self.dof_ids
         self._cols = slice(int(d[0]), int(d[-1]) + 1) if np.all(np.diff(d) == 1) else d
         self._root_jac = np.zeros((6, len(d)))
-        self._jjt = np.empty((6, 6))
-        self._reg = np.eye(6) * self.damping**2
-        self._x = np.empty(6)
 
     def jacobian(self, data: mujoco.MjData) -> np.ndarray:
         """Palm Jacobian (6, n): rows linear then angular velocity, columns the root DoFs.
@@ -73,21 +114,7 @@ class PalmVelocityController:
         ``jac``: the palm Jacobian if already known (else computed from ``data``);
         ``out``: an (n,) float64 array to write into (a new one by default).
         """
-        if jac is None:
-            jac = self.jacobian(data)
-        elif jac.dtype != np.float64 or not jac.flags.c_contiguous:
-            jac = np.ascontiguousarray(jac, dtype=np.float64)  # MuJoCo's routines take dense float64
-        if twist.dtype != np.float64 or not twist.flags.c_contiguous:
-            twist = np.ascontiguousarray(twist, dtype=np.float64)
-        jjt = self._jjt
-        mujoco.mju_mulMatMatT(jjt, jac, jac)
-        jjt += self._reg
-        mujoco.mju_cholFactor(jjt, 0.0)
-        mujoco.mju_cholSolve(self._x, jjt, twist)
-        if out is None:
-            out = np.empty(jac.shape[1])
-        mujoco.mju_mulMatTVec(out, jac, self._x)
-        return out
+        return self.dls.solve(self.jacobian(data) if jac is None else jac, twist, out)
 
 
 def orientation_error(target_quat: np.ndarray, current_quat: np.ndarray) -> np.ndarray:
@@ -165,79 +192,3 @@ def solve_pose_ik(
             dq = pinv @ e + (eye - pinv @ jac) @ (gain * (q_rest - q))
             q = np.clip(q + dq, lo, hi)
     return q, err_norm
-
-
-def lowpass_alpha(cutoff_hz: float, dt: float) -> float:
-    """Coefficient of the first-order low-pass ``y += alpha (x - y)`` for a cutoff at rate 1/dt."""
-    if cutoff_hz <= 0:
-        return 1.0  # no filtering
-    rc = 1.0 / (2.0 * math.pi * cutoff_hz)
-    return dt / (dt + rc)
-
-
-class LowPassFilter:
-    """First-order low-pass filter ``y_t = y_{t-1} + alpha (x_t - y_{t-1})``; the first input passes through."""
-
-    def __init__(self, cutoff_hz: float, dt: float) -> None:
-        self.alpha = lowpass_alpha(cutoff_hz, dt)
-        self.dt = float(dt)
-        self.value: np.ndarray | None = None
-        self.rate: np.ndarray | None = None  # dy/dt of the last update
-
-    def reset(self, value: np.ndarray | None = None) -> None:
-        """Forget the state (or start from ``value``)."""
-        self.value = None if value is None else np.array(value, dtype=float)
-        self.rate = None if value is None else np.zeros_like(self.value)
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        """Filter one sample; returns the filtered value (also in :attr:`value`)."""
-        x = np.asarray(x, dtype=float)
-        if self.value is None:
-            self.value = x.copy()
-            self.rate = np.zeros_like(x)
-        else:
-            step = self.alpha * (x - self.value)
-            self.value = self.value + step
-            self.rate = step / self.dt
-        return self.value
-
-
-class ConfidenceWeightedPD:
-    """The paper's teleop law ``u = p Kp (x - q) + Kd (dx/dt - dq/dt)`` on position actuators.
-
-    MuJoCo's position actuator gives ``kp (ctrl - q) - kv dq/dt`` with the damping
-    integrated implicitly (stable at any gain). Scaling its ``kp`` by the
-    confidence ``p`` gives the first term; the target-rate term ``Kd dx/dt`` is a
-    generalised force written to ``qfrc_applied``. Only joint-transmission
-    actuators are supported (the customized hand: one actuator per joint).
-    """
-
-    def __init__(self, model: mujoco.MjModel, actuator_ids: np.ndarray) -> None:
-        ids = np.asarray(actuator_ids, dtype=np.intp)
-        if np.any(model.actuator_trntype[ids] != int(mujoco.mjtTrn.mjTRN_JOINT)):
-            raise UserError("confidence-weighted PD needs joint actuators")
-        self.actuator_ids = ids
-        self.dof_ids = model.jnt_dofadr[model.actuator_trnid[ids, 0]]
-        self.gear = model.actuator_gear[ids, 0].copy()
-        self.set_nominal(model)
-
-    def set_nominal(self, model: mujoco.MjModel) -> None:
-        """Read the nominal gains (call again after changing them, e.g. PD scaling)."""
-        self.kp = model.actuator_gainprm[self.actuator_ids, 0].copy()
-        self.kd = -model.actuator_biasprm[self.actuator_ids, 2].copy()
-
-    def apply(
-        self, model: mujoco.MjModel, data: mujoco.MjData, confidence: float, target_rate: np.ndarray | None
-    ) -> None:
-        """Scale the P gains by ``confidence`` and write the feed-forward ``Kd dx/dt``."""
-        p = min(max(float(confidence), 0.0), 1.0)
-        model.actuator_gainprm[self.actuator_ids, 0] = p * self.kp
-        model.actuator_biasprm[self.actuator_ids, 1] = -p * self.kp
-        if target_rate is not None:
-            data.qfrc_applied[self.dof_ids] = self.kd * self.gear * target_rate
-
-    def restore(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        """Back to the nominal gains and no feed-forward force."""
-        model.actuator_gainprm[self.actuator_ids, 0] = self.kp
-        model.actuator_biasprm[self.actuator_ids, 1] = -self.kp
-        data.qfrc_applied[self.dof_ids] = 0.0

@@ -3,7 +3,9 @@
 The task classes in :mod:`manyhands.sim.tasks` add their objects, randomization,
 observation tail, reward terms and success rules; everything else (scene, hand
 control, dynamics options, observation noise, instability handling, state
-access, teleoperation, rendering) lives here.
+access, rendering) lives here. The action mapping is
+:class:`~manyhands.sim.action_codec.ActionCodec`; teleoperation with absolute
+targets is :class:`~manyhands.sim.teleop_driver.TeleopDriver`, which wraps the env.
 """
 
 from __future__ import annotations
@@ -18,27 +20,18 @@ import numpy as np
 from gymnasium import spaces
 
 from manyhands.errors import UserError
-from manyhands.robots.base import PALM_ANGULAR_SPEED, PALM_LINEAR_SPEED, RobotHand
+from manyhands.geometry import axis_angle_quat, mat_to_euler_xyz, quat_mul, quat_to_mat
+from manyhands.robots.base import RobotHand
 from manyhands.robots.registry import build_hand
-from manyhands.sim.controllers import (
-    ConfidenceWeightedPD,
-    LowPassFilter,
-    PalmVelocityController,
-    solve_pose_ik,
-)
+from manyhands.sim import observation
+from manyhands.sim.action_codec import ActionCodec
+from manyhands.sim.controllers import PalmVelocityController, solve_pose_ik
+from manyhands.sim.dynamics import DynamicsRandomizer, Scale, check_scale
 from manyhands.sim.rendering import check_image_size, offscreen_renderer
-from manyhands.sim.scene import OPERATOR_CAMERA, PhysicsOptions, new_scene, quat_to_mat
-
-Scale = float | tuple[float, float]
-
-# Observation bounds (finite, so the space is a proper box): positions stay
-# within this of the table centre (m), velocities below these (m/s, rad/s).
-WORLD_BOUND = 3.0
-MAX_LINEAR_SPEED = 20.0
-MAX_ANGULAR_SPEED = 100.0
+from manyhands.sim.scene import OPERATOR_CAMERA, PhysicsOptions, new_scene
 
 # Offscreen render settings, (shadow map size, samples): on a CPU renderer (EGL on
-# llvmpipe) "full" takes about 95 ms for a 480 x 480 view, "fast" about 34 ms.
+# llvmpipe) "fast" takes about a third of "full"'s time (docs/teleop/README.md#speed).
 RENDER_QUALITY = {"fast": (2048, 0), "full": (4096, 4)}
 
 # What get_state() holds: everything mj_step reads (incl. ctrl = the root targets,
@@ -52,25 +45,6 @@ def _as_index(ids: Sequence[int]) -> slice | np.ndarray:
     if ids.size and np.all(np.diff(ids) == 1):
         return slice(int(ids[0]), int(ids[-1]) + 1)
     return ids
-
-
-def _check_scale(name: str, value: Scale) -> Scale:
-    """Validate a dynamics scale: a positive float or a (low, high) range."""
-    if isinstance(value, (tuple, list)):
-        if len(value) != 2 or not 0 < value[0] <= value[1]:
-            raise UserError(f"{name}: a range must be (low, high) with 0 < low <= high, got {value!r}")
-        return (float(value[0]), float(value[1]))
-    if not value > 0:
-        raise UserError(f"{name}: a scale must be positive, got {value!r}")
-    return float(value)
-
-
-def euler_xyz_from_matrix(rot: np.ndarray) -> np.ndarray:
-    """Angles (a, b, c) with ``rot = Rx(a) Ry(b) Rz(c)`` (the flying root's hinge order)."""
-    b = math.asin(max(-1.0, min(1.0, rot[0, 2])))
-    a = math.atan2(-rot[1, 2], rot[2, 2])
-    c = math.atan2(-rot[0, 1], rot[0, 0])
-    return np.array([a, b, c])
 
 
 class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
@@ -88,7 +62,9 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     | 3-5 | palm angular velocity, world x, y, z (x 1.57 rad/s) | rad/s |
     | 6.. | finger position targets, one per *actuated* finger DoF (``hand.finger_actuators``), -1..1 over the actuator's ctrlrange | rad (or the actuator's unit) |
 
-    The palm twist is turned into root joint velocities by damped least squares
+    ``action_codec`` (:class:`~manyhands.sim.action_codec.ActionCodec`) is this
+    mapping, both ways; ``step`` decodes with it. The palm twist is turned into
+    root joint velocities by damped least squares
     on the palm site's Jacobian (flying hands: the 6 root joints; the xArm6 +
     Allegro: the 6 arm joints), multiplied by the control period and added to
     the root position targets, which are clipped to the workspace (flying: a
@@ -112,10 +88,10 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     ``observation_layout`` maps each part to its slice.
 
     ## Teleoperation (the paper's customized-hand control)
-    :meth:`step_joint_targets` takes absolute targets (a wrist pose or root joint
-    values, plus every finger joint) and a confidence p in [0, 1]; targets go
-    through a first-order low-pass filter (``teleop_filter_hz``, 5 Hz) and drive
-    u = p Kp e + Kd de/dt on the fingers (:class:`~manyhands.sim.controllers.ConfidenceWeightedPD`).
+    :class:`~manyhands.sim.teleop_driver.TeleopDriver` wraps the env: absolute
+    targets (a wrist pose or root joint values, plus every finger joint) and a
+    confidence p in [0, 1], low-pass filtered (``teleop_filter_hz``, 5 Hz), drive
+    u = p Kp e + Kd de/dt on the fingers through :meth:`step_targets`.
 
     ## Info
     Every ``reset`` / ``step`` info holds ``success``, ``stage1``, ``stage2`` (the
@@ -146,7 +122,7 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     | object_pos_noise | 0.0 | std of Gaussian noise on the observed object position (m) |
     | object_rot_noise | 0.0 | std of the observed object orientation's noise, a random rotation (rad) |
     | fixed_object_pose | False | observe the object pose drawn at reset for the whole episode (sim2real, pose from ICP once) |
-    | teleop_filter_hz | 5.0 | cutoff of the teleop target filter (0 disables it) |
+    | teleop_filter_hz | 5.0 | cutoff of the ``TeleopDriver``'s target filter (0 disables it); an env argument so a recording rebuilds its teleop |
     | hand_sensors | False | keep the hand model's own sensors (e.g. Adroit's touch sensors) in the scene; they cost time every substep and no observation uses them |
 
     ## For the later stages (recorder, replay, retargeting, sim2real)
@@ -155,9 +131,9 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     scales drawn at the last reset), :meth:`get_state` / :meth:`set_state`
     (replay from a state is exact: observations are computed from refreshed
     kinematics; the dynamics scales live in the model, not the state, so replay
-    in an env with the same ``dynamics``), :meth:`object_pose`, :meth:`palm_pose`, :meth:`finger_action`,
-    :meth:`step_joint_targets`, :meth:`clip_root_target`, ``observation_layout``, ``object_body_id``,
-    ``palm_site_id``.
+    in an env with the same ``dynamics``), :meth:`object_pose`, :meth:`palm_pose`, ``action_codec``,
+    :meth:`step_targets`, :meth:`wrist_pose_to_root`, ``observation_layout``, ``object_body_id``,
+    ``palm_site_id``, ``finger_actuator_ids``.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 50}
@@ -201,6 +177,9 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             raise UserError(f"render_mode must be one of {self.metadata['render_modes']} or None")
         if object_pos_noise < 0 or object_rot_noise < 0:
             raise UserError("observation noise must be >= 0")
+        if not (isinstance(teleop_filter_hz, (int, float)) and math.isfinite(teleop_filter_hz) and teleop_filter_hz >= 0):
+            raise UserError(f"teleop_filter_hz must be a cutoff in Hz >= 0 (0: no filtering), got {teleop_filter_hz!r}")
+        self.teleop_filter_hz = float(teleop_filter_hz)
         self.hand: RobotHand = hand if isinstance(hand, RobotHand) else build_hand(hand, **(hand_kwargs or {}))
         self.reward_type = reward_type
         self.render_mode = render_mode
@@ -210,10 +189,10 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             raise UserError(f"render_quality must be one of {sorted(RENDER_QUALITY)}, got {render_quality!r}")
         self.render_quality = render_quality
         self.scales: dict[str, Scale] = {
-            "object_friction": _check_scale("object_friction_scale", object_friction_scale),
-            "object_density": _check_scale("object_density_scale", object_density_scale),
-            "finger_kp": _check_scale("finger_kp_scale", finger_kp_scale),
-            "finger_kd": _check_scale("finger_kd_scale", finger_kd_scale),
+            "object_friction": check_scale("object_friction_scale", object_friction_scale),
+            "object_density": check_scale("object_density_scale", object_density_scale),
+            "finger_kp": check_scale("finger_kp_scale", finger_kp_scale),
+            "finger_kd": check_scale("finger_kd_scale", finger_kd_scale),
         }
         self.object_pos_noise = float(object_pos_noise)
         self.object_rot_noise = float(object_rot_noise)
@@ -239,15 +218,10 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._init_start_pose()
         self._after_init()
 
-        self._teleop_filter_hz = float(teleop_filter_hz)
-        self._teleop_active = False
-        self._pd: ConfidenceWeightedPD | None = None
-        self._root_filter = LowPassFilter(self._teleop_filter_hz, self.control_dt)
-        self._finger_filter = LowPassFilter(self._teleop_filter_hz, self.control_dt)
-
-        n_act = 6 + len(self._finger_act_ids)
+        n_act = self.action_codec.n_actions
         self.action_space = spaces.Box(-1.0, 1.0, (n_act,), dtype=np.float32)
-        self._layout, obs_low, obs_high = self._make_layout()
+        parts = observation.shared_parts(self.model, self.hand) + self._task_obs_parts()
+        self._layout, obs_low, obs_high = observation.layout(parts)
         n_obs = len(obs_low)
         self.observation_space = spaces.Box(obs_low, obs_high, dtype=np.float32)
         self._obs = np.zeros(n_obs)
@@ -255,8 +229,6 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._action = np.zeros(n_act)
         self._finger_ctrl = self.data.ctrl[self._finger_act] if isinstance(self._finger_act, slice) else None
         self._warnings = self.data.warning.number  # a view: MuJoCo's warning counters
-        self._twist = np.zeros(6)
-        self._twist_step = self._twist_scale * self.control_dt
         self._dq = np.zeros(6)
         # Root velocities as a contiguous array (a view when the root DoFs are consecutive).
         self._root_qvel = self.data.qvel[self._root_dof] if isinstance(self._root_dof, slice) else None
@@ -324,52 +296,16 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if len(self._root_act_ids) != 6:
             raise UserError(f"hand {hand.name!r}: expected 6 root actuators, got {len(self._root_act_ids)}")
 
-        lo = m.actuator_ctrlrange[self._finger_act_ids, 0].copy()
-        hi = m.actuator_ctrlrange[self._finger_act_ids, 1].copy()
-        unlimited = ~m.actuator_ctrllimited[self._finger_act_ids].astype(bool)
-        # An unlimited actuator on a joint gets that joint's range (actions need a range to scale to).
-        for k in np.flatnonzero(unlimited):
-            a = self._finger_act_ids[k]
-            if m.actuator_trntype[a] != int(mujoco.mjtTrn.mjTRN_JOINT) or not m.jnt_limited[m.actuator_trnid[a, 0]]:
-                raise UserError(f"hand {hand.name!r}: finger actuator {m.actuator(a).name!r} needs a ctrlrange")
-            lo[k], hi[k] = m.jnt_range[m.actuator_trnid[a, 0]]
-        self._finger_mid = 0.5 * (lo + hi)
-        self._finger_half = 0.5 * (hi - lo)
-        self._finger_lo, self._finger_hi = lo, hi
-
+        self.action_codec = ActionCodec.from_model(
+            m, hand, self.control_dt, np.asarray(self.workspace_low), np.asarray(self.workspace_high)
+        )
         self.palm_site_id = m.site(hand.palm_site).id
         self._palm = PalmVelocityController(m, self.palm_site_id, self._root_dof_ids)
-        self._twist_scale = np.array([PALM_LINEAR_SPEED] * 3 + [PALM_ANGULAR_SPEED] * 3)
         self._contact_sensor = m.sensor("hand_object_contact").adr[0]
         self._jac: np.ndarray | None = None  # palm Jacobian of the current state, when known
-
-        # Root target limits: actuator ctrlrange if any, for an arm also the joint range.
-        rlo = np.full(6, -np.inf)
-        rhi = np.full(6, np.inf)
-        for k, a in enumerate(self._root_act_ids):
-            if m.actuator_ctrllimited[a]:
-                rlo[k], rhi[k] = m.actuator_ctrlrange[a]
-            j = m.actuator_trnid[a, 0]
-            if m.jnt_limited[j]:
-                rlo[k], rhi[k] = max(rlo[k], m.jnt_range[j, 0]), min(rhi[k], m.jnt_range[j, 1])
-        if hand.mounting == "flying":
-            # Euler angles are kept within one turn; the wrist position goes through the world box.
-            rlo[3:] = np.maximum(rlo[3:], -math.pi)
-            rhi[3:] = np.minimum(rhi[3:], math.pi)
-            root = m.body(hand.root_body)
-            self._root_origin = m.body_pos[root.id].copy()
-            self._root_rot = quat_to_mat(m.body_quat[root.id])
-            self._ws_low = np.asarray(self.workspace_low, dtype=float)
-            self._ws_high = np.asarray(self.workspace_high, dtype=float)
-            # With an unrotated root the world box is a box of slide targets:
-            # fold it into the target limits, one clip for all six.
-            self._root_rot_identity = bool(np.allclose(self._root_rot, np.eye(3), atol=1e-12))
-            if self._root_rot_identity:
-                rlo[:3] = np.maximum(rlo[:3], self._ws_low - self._root_origin)
-                rhi[:3] = np.minimum(rhi[:3], self._ws_high - self._root_origin)
-        else:
-            self._root_rot_identity = True  # an arm's targets are joint angles: nothing to rotate
-        self._root_lo, self._root_hi = rlo, rhi
+        if hand.mounting == "flying":  # the root frame, for wrist poses
+            root = m.body(hand.root_body).id
+            self._root_origin, self._root_rot = m.body_pos[root].copy(), quat_to_mat(m.body_quat[root])
 
     def _index_object(self) -> None:
         m = self.model
@@ -378,14 +314,7 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._obj_bodies = np.asarray(body_ids, dtype=np.intp)
         colliding = (m.geom_contype | m.geom_conaffinity) > 0
         self._obj_geoms = np.flatnonzero(np.isin(m.geom_bodyid, self._obj_bodies) & colliding)
-        self._nominal = {
-            "friction": m.geom_friction[self._obj_geoms].copy(),
-            "mass": m.body_mass[self._obj_bodies].copy(),
-            "inertia": m.body_inertia[self._obj_bodies].copy(),
-            "gain": m.actuator_gainprm[self._finger_act_ids, 0].copy(),
-            "bias_p": m.actuator_biasprm[self._finger_act_ids, 1].copy(),
-            "bias_d": m.actuator_biasprm[self._finger_act_ids, 2].copy(),
-        }
+        self._randomizer = DynamicsRandomizer(m, self.scales, self._obj_geoms, self._obj_bodies, self._finger_act_ids)
 
     def _object_body_ids(self) -> list[int]:
         """Bodies whose friction and density the dynamics scales change (default: the observed object)."""
@@ -422,8 +351,9 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._init_ctrl = d.ctrl.copy()
         self._init_ctrl[self._root_act_ids] = q[:6]
         # Finger targets hold the start pose: ctrl = actuator length (= q for a joint actuator).
+        codec = self.action_codec
         self._init_ctrl[self._finger_act_ids] = np.clip(
-            d.actuator_length[self._finger_act_ids], self._finger_lo, self._finger_hi
+            d.actuator_length[self._finger_act_ids], codec.finger_low, codec.finger_high
         )
 
     def _settle_free_body(self, joint: str, pos, quat, seconds: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -443,33 +373,6 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         rest_pos, rest_quat = d.qpos[adr : adr + 3].copy(), d.qpos[adr + 3 : adr + 7].copy()
         mujoco.mj_resetData(m, d)
         return rest_pos, rest_quat / np.linalg.norm(rest_quat)
-
-    def _make_layout(self) -> tuple[dict[str, slice], np.ndarray, np.ndarray]:
-        """Observation slices by part, and the observation bounds."""
-        m = self.model
-        # Joint positions: their ranges (a little slack: limits are soft), else +-2 pi
-        # (root hinges) or the workspace size (root slides).
-        ids = [m.joint(n).id for n in self.hand.root_joints + self.hand.all_finger_joints]
-        limited = m.jnt_limited[ids].astype(bool)
-        free_bound = np.where(m.jnt_type[ids] == int(mujoco.mjtJoint.mjJNT_SLIDE), 2.0, 2 * math.pi)
-        q_lo = np.where(limited, m.jnt_range[ids, 0] - 0.1, -free_bound)
-        q_hi = np.where(limited, m.jnt_range[ids, 1] + 0.1, free_bound)
-        room = np.full(3, WORLD_BOUND)
-        speed = np.r_[np.full(3, MAX_LINEAR_SPEED), np.full(3, MAX_ANGULAR_SPEED)]
-        parts = [
-            ("robot_qpos", q_lo, q_hi),
-            ("palm_pos", -room, room),
-            ("palm_vel", -speed, speed),
-            ("object_pos", -room, room),
-            ("object_quat", -np.ones(4), np.ones(4)),
-        ] + self._task_obs_parts()
-        layout, start = {}, 0
-        for name, lo, _ in parts:
-            layout[name] = slice(start, start + len(lo))
-            start += len(lo)
-        low = np.concatenate([p[1] for p in parts]).astype(np.float32)
-        high = np.concatenate([p[2] for p in parts]).astype(np.float32)
-        return layout, low, high
 
     # ------------------------------------------------------------------ public API
     @property
@@ -495,10 +398,10 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         """Palm site position (3,) and rotation matrix (3, 3) in the world."""
         return self.data.site_xpos[self.palm_site_id].copy(), self.data.site_xmat[self.palm_site_id].reshape(3, 3).copy()
 
-    def finger_action(self, targets: np.ndarray) -> np.ndarray:
-        """Normalized action entries (float32, -1..1) that command these finger actuator targets."""
-        half = np.where(self._finger_half > 0, self._finger_half, 1.0)
-        return np.clip((np.asarray(targets, dtype=float) - self._finger_mid) / half, -1.0, 1.0).astype(np.float32)
+    @property
+    def finger_actuator_ids(self) -> np.ndarray:
+        """Actuator ids of the action's finger entries, in ``hand.finger_actuators`` order."""
+        return self._finger_act_ids.copy()
 
     def get_state(self) -> np.ndarray:
         """The full MuJoCo state (``mjSTATE_INTEGRATION``: time, qpos, qvel, act, ctrl, applied forces, mocap poses, ...)."""
@@ -525,9 +428,8 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         """
         super().reset(seed=seed)
         m, d = self.model, self.data
-        self._end_teleop()
         mujoco.mj_resetData(m, d)
-        self._draw_dynamics()
+        self.dynamics = self._randomizer.draw(m, self.np_random)  # the scales, a range drawn afresh
         d.qpos[self._robot_qpos_ids] = self._init_robot_qpos
         d.ctrl[:] = self._init_ctrl
         self._reset_task()
@@ -537,8 +439,6 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._jac = None
         self._n_warnings = self._warning_count()
         self._start_state = self.get_state()
-        self._root_filter.reset()
-        self._finger_filter.reset()
         if self.fixed_object_pose:
             self._fixed_pose[:] = self._noisy_object_pose()
         obs = self._get_obs()
@@ -551,62 +451,32 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         a[:] = action  # also converts float32 -> float64
         np.maximum(a, -1.0, out=a)
         np.minimum(a, 1.0, out=a)
-        if self._teleop_active:
-            self._end_teleop()
-        d = self.data
+        d, codec = self.data, self.action_codec
         jac = self._jac if self._jac is not None else self._palm.jacobian(d)
-        # The twist scaled by the control period: the solve gives the target increment.
-        twist = self._twist
-        np.multiply(a[:6], self._twist_step, out=twist)
-        dq = self._palm.joint_velocity(d, twist, jac, out=self._dq)
-        dq += d.ctrl[self._root_act]
-        d.ctrl[self._root_act] = self.clip_root_target(dq)
+        d.ctrl[self._root_act] = codec.decode_root(a, d.ctrl[self._root_act], jac, out=self._dq)
         if self._finger_ctrl is not None:
-            # Contiguous finger actuators: write straight into data.ctrl (a view).
-            fingers = self._finger_ctrl
-            np.multiply(a[6:], self._finger_half, out=fingers)
-            fingers += self._finger_mid
+            codec.decode_fingers(a, out=self._finger_ctrl)  # contiguous finger actuators: straight into data.ctrl (a view)
         else:
-            d.ctrl[self._finger_act] = self._finger_mid + a[6:] * self._finger_half
+            d.ctrl[self._finger_act] = codec.decode_fingers(a)
         return self._advance()
 
-    def step_joint_targets(
-        self, root_target: np.ndarray, finger_targets: np.ndarray, confidence: float = 1.0
+    def step_targets(
+        self, root_targets: np.ndarray, finger_targets: np.ndarray
     ) -> tuple[np.ndarray, float, bool, bool, dict]:
-        """One control period of teleoperation with absolute targets (the paper's control).
+        """One control period towards absolute actuator targets; returns what :meth:`step` returns.
 
-        ``root_target``: the wrist pose in the world, ``[x, y, z, qw, qx, qy, qz]``
-        (7,), or the root joint values (6,). ``finger_targets``: one value per
-        finger actuator (for the customized hand: every finger joint, in
-        ``hand.finger_joints`` order), rad. ``confidence`` in [0, 1] scales the
-        finger P gains. Targets are low-pass filtered (``teleop_filter_hz``).
-        Returns what :meth:`step` returns; a later :meth:`step` goes back to
-        nominal gains. Note: called on the raw env, it bypasses the TimeLimit wrapper.
+        ``root_targets`` (6,) are clipped as an action's are (root limits, the
+        workspace); ``finger_targets`` (one per finger actuator) are used as given.
+        Called on the raw env, it bypasses the TimeLimit wrapper.
         """
-        if self._pd is None:
-            self._pd = ConfidenceWeightedPD(self.model, self._finger_act_ids)
-        root_target = np.asarray(root_target, dtype=float)
+        root = np.array(root_targets, dtype=float)
         fingers = np.asarray(finger_targets, dtype=float)
-        if fingers.shape != (len(self._finger_act_ids),):
-            raise UserError(f"finger_targets must have shape ({len(self._finger_act_ids)},), got {fingers.shape}")
-        if root_target.shape == (7,):
-            root_q = self._wrist_pose_to_root(root_target[:3], root_target[3:])
-        elif root_target.shape == (6,):
-            root_q = root_target
-        else:
-            raise UserError(f"root_target must be a pose (7,) or root joint values (6,), got {root_target.shape}")
+        if root.shape != (6,) or fingers.shape != (self.action_codec.n_fingers,):
+            raise UserError(f"targets must have shapes (6,) and ({self.action_codec.n_fingers},), "
+                            f"got {root.shape} and {fingers.shape}")
         d = self.data
-        if self._root_filter.value is not None and self.hand.mounting == "flying":
-            # Unwrap the Euler angles next to the filter state so the filter never swings a full turn.
-            prev = self._root_filter.value[3:]
-            root_q = root_q.copy()
-            root_q[3:] = prev + (root_q[3:] - prev + math.pi) % (2 * math.pi) - math.pi
-        root_f = self._root_filter(root_q)
-        finger_f = self._finger_filter(np.clip(fingers, self._finger_lo, self._finger_hi))
-        self._pd.apply(self.model, d, confidence, self._finger_filter.rate)
-        self._teleop_active = True
-        d.ctrl[self._root_act] = self.clip_root_target(root_f.copy())  # the filter keeps its own state
-        d.ctrl[self._finger_act] = finger_f
+        d.ctrl[self._root_act] = self.action_codec.clip_root(root)
+        d.ctrl[self._finger_act] = fingers
         return self._advance()
 
     def render(self) -> np.ndarray | None:
@@ -633,7 +503,7 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         m, d = self.model, self.data
         mujoco.mj_step(m, d, self.n_substeps)
         # mj_step leaves positions-derived quantities one substep behind qpos;
-        # refreshing them (3 us) makes observations, rewards and the next palm
+        # refreshing them (cheap next to the step) makes observations, rewards and the next palm
         # Jacobian functions of the state alone, so a replay from get_state() is exact.
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
@@ -660,55 +530,18 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     def _warning_count(self) -> int:
         return int(self._warnings.sum())
 
-    def clip_root_target(self, target: np.ndarray) -> np.ndarray:
-        """Clip root actuator targets (6,) to their limits and a flying wrist to the workspace; in place, returned."""
-        np.maximum(target, self._root_lo, out=target)
-        np.minimum(target, self._root_hi, out=target)
-        if not self._root_rot_identity:
-            # Slides along a turned root: map the wrist to the world, keep it in the box.
-            world = self._root_origin + self._root_rot @ target[:3]
-            np.maximum(world, self._ws_low, out=world)
-            np.minimum(world, self._ws_high, out=world)
-            target[:3] = self._root_rot.T @ (world - self._root_origin)
-        return target
-
-    _clip_root_target = clip_root_target  # the name retargeting used first
-
-    def _wrist_pose_to_root(self, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
-        """Root joint values that put the wrist frame at a world pose."""
+    def wrist_pose_to_root(self, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+        """Root joint values (6,) that put the wrist frame at a world pose (a flying root's hinges: x-y-z Euler angles)."""
         quat = quat / np.linalg.norm(quat)
         if self.hand.mounting == "flying":
             slides = self._root_rot.T @ (pos - self._root_origin)
-            return np.r_[slides, euler_xyz_from_matrix(self._root_rot.T @ quat_to_mat(quat))]
+            return np.r_[slides, mat_to_euler_xyz(self._root_rot.T @ quat_to_mat(quat))]
         site = self.model.site(self.hand.extra.get("ee_site", self.hand.palm_site)).id
         q, _ = solve_pose_ik(
             self.model, site, self._root_qpos_ids, self._root_dof_ids, pos, quat,
             self.data.qpos[self._root_qpos_ids], iterations=20, qpos_base=self.data.qpos.copy(),
         )
         return q
-
-    def _end_teleop(self) -> None:
-        if self._pd is not None and self._teleop_active:
-            self._pd.restore(self.model, self.data)
-        self._teleop_active = False
-
-    def _draw_dynamics(self) -> None:
-        """Apply the dynamics scales (a range draws a fresh value from ``np_random``)."""
-        m, nominal = self.model, self._nominal
-        values = {}
-        for name, scale in self.scales.items():
-            values[name] = self.np_random.uniform(*scale) if isinstance(scale, tuple) else scale
-        m.geom_friction[self._obj_geoms] = nominal["friction"] * values["object_friction"]
-        m.body_mass[self._obj_bodies] = nominal["mass"] * values["object_density"]
-        m.body_inertia[self._obj_bodies] = nominal["inertia"] * values["object_density"]
-        # Position actuators: force = gain * ctrl + bias_p * q + bias_d * qdot, with
-        # gain = kp = -bias_p and bias_d = -kd.
-        m.actuator_gainprm[self._finger_act_ids, 0] = nominal["gain"] * values["finger_kp"]
-        m.actuator_biasprm[self._finger_act_ids, 1] = nominal["bias_p"] * values["finger_kp"]
-        m.actuator_biasprm[self._finger_act_ids, 2] = nominal["bias_d"] * values["finger_kd"]
-        if self._pd is not None:
-            self._pd.set_nominal(m)
-        self.dynamics = values
 
     def _noisy_object_pose(self) -> np.ndarray:
         pose = np.empty(7)
@@ -718,12 +551,9 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             pose[:3] += self.np_random.normal(0.0, self.object_pos_noise, 3)
         if self.object_rot_noise > 0:
             rotvec = self.np_random.normal(0.0, self.object_rot_noise, 3)
-            dq = np.empty(4)
             angle = float(np.linalg.norm(rotvec))
-            mujoco.mju_axisAngle2Quat(dq, rotvec / angle if angle > 0 else np.array([1.0, 0, 0]), angle)
-            q = np.empty(4)
-            mujoco.mju_mulQuat(q, dq, pose[3:])
-            pose[3:] = q
+            dq = axis_angle_quat(rotvec / angle if angle > 0 else np.array([1.0, 0, 0]), angle)
+            pose[3:] = quat_mul(dq, pose[3:])
         return pose
 
     def _get_obs(self) -> np.ndarray:

@@ -29,7 +29,7 @@ import numpy as np
 
 from manyhands.errors import UnknownNameError, UserError
 
-# Contact properties of the feasibility run (DESIGN.md §5).
+# Contact properties of the feasibility run (docs/feasibility.md).
 OBJECT_FRICTION = (0.8, 0.005, 0.0001)
 OBJECT_CONDIM = 4
 LATCH_BIT = 4

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from manyhands.geometry import mat_to_quat, quat_to_mat  # noqa: F401  (re-exported for the tasks)
+from manyhands.geometry import mat_to_quat
 from manyhands.robots.base import RobotHand
 
 TABLE_HALF_SIZE = (0.60, 0.60, 0.025)  # table top box, half extents (m)
@@ -35,7 +35,7 @@ TABLE_FRICTION = (0.8, 0.005, 0.0001)
 
 @dataclass(frozen=True)
 class PhysicsOptions:
-    """Solver settings of every task scene (DESIGN.md §5 feasibility run)."""
+    """Solver settings of every task scene (from the feasibility run, docs/feasibility.md)."""
 
     timestep: float = 0.004
     iterations: int = 50
@@ -44,33 +44,18 @@ class PhysicsOptions:
     cone: mujoco.mjtCone = mujoco.mjtCone.mjCONE_ELLIPTIC
     # Newton converges in 2-4 iterations from the smooth acceleration in these
     # scenes; the warm start's extra cost evaluation per substep did not pay for
-    # itself (5-7 % slower steps, same solution within the solver tolerance).
+    # itself (same solution within the solver tolerance; timings and the script
+    # that measures them: docs/tasks/README.md#solver-settings).
     warmstart: bool = False
     # MuJoCo's "auto" picks dense constraint Jacobians below 60 DoFs, but the
-    # 57-DoF customized hand's rows are mostly zeros: sparse steps it 15 % faster
-    # at the median and 1.8x as fast at p95 while it holds the can (same solution).
+    # 57-DoF customized hand's rows are mostly zeros, so sparse ones were chosen
+    # (same solution; docs/tasks/README.md#solver-settings).
     jacobian: mujoco.mjtJacobian = mujoco.mjtJacobian.mjJAC_SPARSE
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of two w-x-y-z quaternions."""
-    out = np.empty(4)
-    mujoco.mju_mulQuat(out, np.asarray(a, dtype=float), np.asarray(b, dtype=float))
-    return out
-
-
-def axis_angle_quat(axis, angle: float) -> np.ndarray:
-    """Quaternion (w-x-y-z) of a rotation by ``angle`` about ``axis``."""
-    out = np.empty(4)
-    mujoco.mju_axisAngle2Quat(out, np.asarray(axis, dtype=float), float(angle))
-    return out
 
 
 def yaw_quat(yaw: float) -> np.ndarray:
     """Quaternion of a rotation by ``yaw`` about the world z axis."""
     return np.array([np.cos(0.5 * yaw), 0.0, 0.0, np.sin(0.5 * yaw)])
-
-
 
 
 def look_at_quat(pos, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:

@@ -5,7 +5,7 @@ a recorded landmark stream, or the scripted operator (landmark frames straight
 away). Per frame:
 
     source -> [detector] -> calibrator (until calibrated) -> tracker -> scene alignment
-           -> env.step_joint_targets (as many control steps as the frame lasts)
+           -> TeleopDriver.step (as many control steps as the frame lasts)
            -> recorder (every control step) -> operator view
 
 The loop never stops on bad input: a lost hand holds the robot still
@@ -37,6 +37,7 @@ from manyhands.geometry import quat_to_mat
 from manyhands.perception.calibration import Calibration, CalibrationConfig, Calibrator
 from manyhands.perception.tracker import HandTracker, TrackerConfig
 from manyhands.perception.types import CameraFrame, HandState, LandmarkFrame
+from manyhands.sim.teleop_driver import TeleopDriver
 from manyhands.teleop.alignment import SceneAlignment
 from manyhands.teleop.view import ViewStatus, compose_view
 
@@ -242,7 +243,8 @@ class TeleopSession:
         if self.calibration is None:
             self.calibrate()
         env = self.env
-        env.reset(seed=seed)
+        teleop = TeleopDriver(env)  # the filtered, confidence-weighted PD control of the episode
+        teleop.reset(seed=seed)
         if hasattr(self.source, "begin_episode"):
             self.source.begin_episode(np.random.default_rng(seed))
         tracker = HandTracker(self.calibration, TrackerConfig(**{**self.config.tracker.__dict__, "rate_hz": self.fps}))
@@ -263,7 +265,8 @@ class TeleopSession:
                 self.run.claim()  # the run id goes into the episode's metadata: make it this run's for good
             # The folder's next free number. Steps stay in memory and go to the episode's step log
             # twice a second with one write; the HDF5 datasets are written when it ends (HDF5 writes
-            # on the frame path cost 1-5 ms, the whole budget of the stages after detection).
+            # on the frame path would take the stages after detection's whole budget,
+            # docs/teleop/README.md#episode-files-runs-and-crashes).
             writer = new_episode_writer(self.out_dir, seed, self._metadata(seed))
         steps, frame_index = 0, 0
         stage_times: dict[str, float | None] = {"stage1": None, "stage2": None}
@@ -290,7 +293,7 @@ class TeleopSession:
                 # Control steps until simulated time catches up with the frame clock.
                 frame_end = (frame_index + 1) / self.fps
                 while steps < horizon and steps * env.control_dt < frame_end - 1e-9:
-                    _, reward, _, _, info = env.step_joint_targets(root_target, fingers, hand.confidence)
+                    _, reward, _, _, info = teleop.step(root_target, fingers, hand.confidence)
                     steps += 1
                     for key, reached in stage_times.items():
                         if info.get(key) and reached is None:

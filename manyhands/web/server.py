@@ -215,16 +215,21 @@ class WebConsole:
             self.port = site._server.sockets[0].getsockname()[1]  # type: ignore[union-attr]
         # The event loop (receiving frames) and the pipeline thread share the GIL: with Python's
         # default 5 ms switch interval a frame can wait that long for the other thread.
-        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
-        self.controller.start()
-        if on_listening is not None:
-            on_listening()
-        if ready is not None:
-            ready.set()
+        # The interval is process-wide: the caller's value is put back when the server stops.
+        previous_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(previous_interval, SWITCH_INTERVAL_S))
         try:
-            await self._stop.wait()
+            self.controller.start()
+            if on_listening is not None:
+                on_listening()
+            if ready is not None:
+                ready.set()
+            try:
+                await self._stop.wait()
+            finally:
+                await self._shutdown()
         finally:
-            await self._shutdown()
+            sys.setswitchinterval(previous_interval)
 
     async def _shutdown(self) -> None:
         # The pipeline first (it saves the episode in progress), then the sockets.

@@ -8,10 +8,11 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from manyhands.geometry import axis_angle_quat, quat_mul
 from manyhands.robots.base import RobotHand
 from manyhands.sim.env import ManyHandsEnv
 from manyhands.sim.objects import OBJECTS, add_free_object
-from manyhands.sim.scene import axis_angle_quat, quat_mul, yaw_quat
+from manyhands.sim.scene import yaw_quat
 from manyhands.sim.ycb import add_ycb_mesh_geoms
 
 MUG_XY_RANGE = 0.10  # start xy ~ U(-0.1, 0.1) m

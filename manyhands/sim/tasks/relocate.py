@@ -10,10 +10,11 @@ import mujoco
 import numpy as np
 
 from manyhands.errors import UserError
+from manyhands.geometry import quat_mul
 from manyhands.robots.base import RobotHand
 from manyhands.sim.env import ManyHandsEnv
 from manyhands.sim.objects import OBJECTS, RELOCATE_OBJECTS, add_free_object, add_marker
-from manyhands.sim.scene import quat_mul, yaw_quat
+from manyhands.sim.scene import yaw_quat
 from manyhands.sim.ycb import add_ycb_mesh_geoms
 
 OBJECT_XY_RANGE = 0.10  # object start xy ~ U(-0.1, 0.1) m

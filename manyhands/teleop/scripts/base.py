@@ -18,9 +18,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from manyhands.errors import UserError
+from manyhands.geometry import mat_to_quat, quat_to_mat
 from manyhands.hand.limits import POSE_LOWER, POSE_UPPER, clip_pose
 from manyhands.hand.skeleton import N_JOINTS
-from manyhands.sim.scene import mat_to_quat, quat_to_mat
+from manyhands.sim.teleop_driver import TeleopDriver
 
 # Human-like motion limits (a relaxed reaching movement).
 MAX_WRIST_SPEED = 0.5  # m/s
@@ -43,7 +44,7 @@ class HandTarget:
     pose: np.ndarray  # (15, 3) human-model joint angles, inside POSE_LOWER/UPPER
 
     def root_target(self) -> np.ndarray:
-        """The wrist pose as ``[x, y, z, qw, qx, qy, qz]`` for ``step_joint_targets``."""
+        """The wrist pose as ``[x, y, z, qw, qx, qy, qz]`` for ``TeleopDriver.step``."""
         return np.r_[self.wrist_pos, mat_to_quat(self.wrist_rot)]
 
 
@@ -307,7 +308,8 @@ def run_direct(
     ``stage1_time``/``stage2_time``/``success_time`` (seconds of first reach, or None)
     and ``unstable``.
     """
-    env.reset(seed=seed)
+    teleop = TeleopDriver(env)
+    teleop.reset(seed=seed)
     script.reset(env, np.random.default_rng(seed))
     perturb = noise.sampler(np.random.default_rng([seed, 7])) if noise is not None else None
     horizon = int(horizon or env.horizon)
@@ -319,7 +321,7 @@ def run_direct(
         target = script(env, t)
         if perturb is not None:
             target = perturb(target)
-        _, _, _, _, info = env.step_joint_targets(target.root_target(), target.pose.ravel(), 1.0)
+        _, _, _, _, info = teleop.step(target.root_target(), target.pose.ravel(), 1.0)
         for key, when in first.items():
             if info.get(key) and when is None:
                 first[key] = t

@@ -1,8 +1,8 @@
 """Relocate: a side-approach power grasp, lift, and a carry closed loop on the object.
 
 The operator turns the hand into a handshake posture (fingers forward, palm
-facing sideways, thumb up) while reaching, opposes the thumb (DESIGN.md §5:
-decisive), comes in along the palm normal until the object sits just off the
+facing sideways, thumb up) while reaching, opposes the thumb (decisive in the
+feasibility run, docs/feasibility.md#findings), comes in along the palm normal until the object sits just off the
 palm at the proximal phalanges, closes the fingers (knuckles fully, the
 distal joints less, so the fingers wrap rather than squeeze the object out
 towards the wrist), lifts, turns the palm up a little, and carries the object

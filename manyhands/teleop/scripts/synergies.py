@@ -11,14 +11,14 @@ import numpy as np
 from manyhands.hand.limits import clip_pose
 from manyhands.hand.skeleton import N_JOINTS
 
-# Power-grasp closing targets of the four fingers: MCP / PIP / DIP flexion. DESIGN.md §5
-# had 1.5 / 1.6 / 0.84; with the knuckles flexed fully and the distal joints less,
+# Power-grasp closing targets of the four fingers: MCP / PIP / DIP flexion. The feasibility
+# run had 1.5 / 1.6 / 0.84 (docs/feasibility.md); with the knuckles flexed fully and the distal joints less,
 # the proximal phalanges wrap the object and the tips do not squeeze it out
 # towards the wrist (the thumb alone cannot hold four curling fingertips).
 FINGER_CLOSE = np.array([1.57, 1.0, 0.5])
 # Fraction of the closing flexion held while approaching (a relaxed, slightly curved hand).
 PRESHAPE_FRACTION = 0.15
-# Thumb opposed before the approach (DESIGN.md §5: the decisive part): the
+# Thumb opposed before the approach (the decisive part, docs/feasibility.md#findings): the
 # metacarpal swung ~1.5 rad out of the palm plane (positive CMC abduction is
 # palmar). The rest frame's thumb is already pronated so its pad faces the
 # fingers once swung; no extra CMC twist: a roll about the straight thumb's own

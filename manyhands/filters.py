@@ -1,6 +1,23 @@
-"""Filters for noisy per-frame estimates: first-order low-pass (vectors, rotations), jump guard."""
+"""Filters for sampled signals: first-order low-pass (vectors, whole trajectories, rotations), One-Euro, jump guard.
+
+One module below ``sim``, ``perception`` and ``retarget``, so the teleop target
+filter, the hand tracker and the action computation share one low-pass.
+
+The cutoff rule, everywhere here: a cutoff in Hz must be a positive finite
+number; ``cutoff_hz=None`` says "no smoothing" explicitly (alpha = 1, the same
+update rule, so each output is its input and the rate is still kept). Zero,
+negative or NaN cutoffs raise :class:`~manyhands.errors.UserError` instead of
+silently turning the filter off. Callers whose configuration uses 0 for "off"
+(``teleop_filter_hz``, ``ActionConfig.cutoff_hz``) map it to None themselves.
+
+Sample spacing: the low-pass filters take ``dt`` (seconds per sample),
+keyword-only so that a rate in Hz cannot be passed by position by mistake.
+"""
 
 from __future__ import annotations
+
+import math
+import numbers
 
 import numpy as np
 
@@ -8,25 +25,41 @@ from manyhands.errors import UserError
 from manyhands.geometry import mat_to_quat, quat_to_mat
 
 
-def lowpass_alpha(cutoff_hz: float, rate_hz: float) -> float:
-    """Smoothing factor of a discrete first-order low-pass (RC) filter."""
-    if cutoff_hz <= 0 or rate_hz <= 0:
-        raise UserError("cutoff and rate must be positive")
-    rc = 1.0 / (2.0 * np.pi * cutoff_hz)
-    dt = 1.0 / rate_hz
-    return dt / (rc + dt)
+def _positive(value: object) -> bool:
+    """True for a finite real number > 0 (numpy scalars included, booleans not)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+
+
+def lowpass_alpha(cutoff_hz: float | None, *, dt: float) -> float:
+    """Coefficient of the first-order low-pass ``y += alpha (x - y)`` at ``dt`` s per sample (None: 1, no smoothing)."""
+    if not _positive(dt):
+        raise UserError(f"a filter's sample spacing dt must be a positive number of seconds, got {dt!r}")
+    if cutoff_hz is None:
+        return 1.0
+    if not _positive(cutoff_hz):
+        raise UserError(f"a low-pass cutoff must be a positive frequency in Hz (None for no filtering), got {cutoff_hz!r}")
+    dt, rc = float(dt), 1.0 / (2.0 * math.pi * float(cutoff_hz))
+    return dt / (dt + rc)
 
 
 class LowPassFilter:
-    """y <- y + alpha (x - y); NaN entries of x leave y unchanged (the hand holds still)."""
+    """First-order low-pass ``y_t = y_{t-1} + alpha (x_t - y_{t-1})``; the first sample passes through.
 
-    def __init__(self, cutoff_hz: float = 5.0, rate_hz: float = 50.0):
-        self.alpha = lowpass_alpha(cutoff_hz, rate_hz)
+    NaN entries of a sample leave their outputs where they were (a lost hand
+    holds still); the first sample must be finite. :attr:`rate` is dy/dt of the
+    last update (the teleop controller feeds it forward).
+    """
+
+    def __init__(self, cutoff_hz: float | None, *, dt: float) -> None:
+        self.alpha = lowpass_alpha(cutoff_hz, dt=dt)
+        self.dt = float(dt)
         self.value: np.ndarray | None = None
+        self.rate: np.ndarray | None = None
 
     def reset(self, value: np.ndarray | None = None) -> None:
-        """Forget the state (or start from ``value``)."""
+        """Forget the state (or start from ``value``, at rest)."""
         self.value = None if value is None else np.array(value, dtype=float)
+        self.rate = None if value is None else np.zeros_like(self.value)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Filter one sample; returns the filtered value (a copy)."""
@@ -35,17 +68,24 @@ class LowPassFilter:
             if not np.all(np.isfinite(x)):
                 raise UserError("the first sample of a low-pass filter must be finite")
             self.value = x.copy()
-        else:
-            ok = np.isfinite(x)
-            self.value[ok] += self.alpha * (x[ok] - self.value[ok])
+            self.rate = np.zeros_like(x)
+            return x.copy()
+        finite = np.isfinite(x)
+        step = self.alpha * (x - self.value)
+        if not finite.all():
+            step[~finite] = 0.0
+        self.value = self.value + step
+        self.rate = step / self.dt
         return self.value.copy()
 
 
-def filter_trajectory(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
-    """Causal first-order low-pass of a whole trajectory (T, ...) along axis 0."""
+def filter_trajectory(x: np.ndarray, cutoff_hz: float | None, *, dt: float) -> np.ndarray:
+    """Causal first-order low-pass of a whole trajectory (T, ...) along axis 0 (what :class:`LowPassFilter` gives sample by sample)."""
     x = np.asarray(x, dtype=float)
     out = np.empty_like(x)
-    alpha = lowpass_alpha(cutoff_hz, rate_hz)
+    alpha = lowpass_alpha(cutoff_hz, dt=dt)
+    if len(x) == 0:
+        return out
     out[0] = x[0]
     for t in range(1, len(x)):
         out[t] = out[t - 1] + alpha * (x[t] - out[t - 1])
@@ -53,10 +93,10 @@ def filter_trajectory(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.nda
 
 
 class RotationLowPass:
-    """First-order low-pass on rotations: slerp from the state towards each new sample."""
+    """First-order low-pass on rotations: a step from the state towards each new sample (normalized lerp)."""
 
-    def __init__(self, cutoff_hz: float = 5.0, rate_hz: float = 50.0):
-        self.alpha = lowpass_alpha(cutoff_hz, rate_hz)
+    def __init__(self, cutoff_hz: float | None, *, dt: float) -> None:
+        self.alpha = lowpass_alpha(cutoff_hz, dt=dt)
         self.quat: np.ndarray | None = None
 
     def reset(self, rot: np.ndarray | None = None) -> None:
@@ -113,6 +153,7 @@ class OneEuroFilter:
     Still hands get a low cutoff (little jitter), fast ones a high cutoff (little
     lag): what a teleoperated grasp needs, since a held object is shaken loose by
     jitter, a reach is spoiled by lag. Works on vectors; NaN input holds the state.
+    Parameterized by the sample rate (Hz), as in the paper.
     """
 
     def __init__(self, rate_hz: float, min_cutoff: float = 1.0, beta: float = 1.0, d_cutoff: float = 1.0):
@@ -137,10 +178,11 @@ class OneEuroFilter:
             return x.copy()
         if not np.all(np.isfinite(x)):
             return self.value.copy()
+        dt = 1.0 / self.rate_hz
         speed = (x - self.value) * self.rate_hz
-        self._speed += lowpass_alpha(self.d_cutoff, self.rate_hz) * (speed - self._speed)
+        self._speed += lowpass_alpha(self.d_cutoff, dt=dt) * (speed - self._speed)
         cutoff = self.min_cutoff + self.beta * float(np.linalg.norm(self._speed))
-        self.value += lowpass_alpha(cutoff, self.rate_hz) * (x - self.value)
+        self.value += lowpass_alpha(cutoff, dt=dt) * (x - self.value)
         return self.value.copy()
 
 

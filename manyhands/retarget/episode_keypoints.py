@@ -35,6 +35,7 @@ from manyhands.data.recording import Episode
 from manyhands.errors import UserError
 from manyhands.hand.skeleton import LANDMARK_NAMES
 from manyhands.retarget.clearance import ObjectTrack, hand_object_distance, obstacle_geoms
+from manyhands.sim.teleop_driver import TeleopDriver
 
 # Largest allowed difference between the reset scene and the recorded first
 # state for the task object (m): the object rests during the first step, so a
@@ -142,7 +143,7 @@ def resimulate_states(episode: Episode, env, commands: str = "session") -> tuple
 
     The teleop control is deterministic given its inputs. ``commands="session"``
     sends what the session sent each step (the wrist pose in the scene, the
-    fitted hand pose, the confidence; all recorded) through ``step_joint_targets``
+    fitted hand pose, the confidence; all recorded) through a ``TeleopDriver``
     in the recording's env; ``"targets"`` sends the recorded actuator targets
     (``joint_targets``, already filtered) and needs an env with
     ``teleop_filter_hz=0``. Rounding differs between the two and contacts can
@@ -156,6 +157,7 @@ def resimulate_states(episode: Episode, env, commands: str = "session") -> tuple
     confidence = np.asarray(steps["confidence"], dtype=float)
     n = len(confidence)
     env.reset(seed=meta.seed)
+    teleop = TeleopDriver(env)
     states = np.empty((n, mujoco.mj_stateSize(model, meta.state_spec)))
     if commands == "session":
         wrist_pos = np.asarray(steps["wrist_pos"], dtype=float)
@@ -164,14 +166,14 @@ def resimulate_states(episode: Episode, env, commands: str = "session") -> tuple
         quat = np.zeros(4)
         for t in range(n):
             mujoco.mju_mat2Quat(quat, np.ascontiguousarray(wrist_rot[t]).ravel())
-            env.step_joint_targets(np.r_[wrist_pos[t], quat], pose[t], float(confidence[t]))
+            teleop.step(np.r_[wrist_pos[t], quat], pose[t], float(confidence[t]))
             mujoco.mj_getState(model, env.data, states[t], meta.state_spec)
     else:
         root = np.array([model.actuator(a).id for a in hand.root_actuators], dtype=np.intp)
         fingers = np.array([model.actuator(a).id for a in hand.finger_actuators], dtype=np.intp)
         targets = np.asarray(steps["joint_targets"], dtype=float)
         for t in range(n):
-            env.step_joint_targets(targets[t, root], targets[t, fingers], float(confidence[t]))
+            teleop.step(targets[t, root], targets[t, fingers], float(confidence[t]))
             mujoco.mj_getState(model, env.data, states[t], meta.state_spec)
     good = ~stale_rows(episode)
     recorded = np.asarray(episode.steps["state"], dtype=float)
