@@ -113,3 +113,15 @@ def __getattr__(name: str):
     if name == "SIM_HANDS":
         return list(_sim_hand_params())
     raise AttributeError(name)
+
+
+def wait_until(predicate, timeout: float = 20.0, every: float = 0.05) -> bool:
+    """Poll ``predicate`` until it holds (True) or ``timeout`` seconds pass (False)."""
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(every)
+    return False

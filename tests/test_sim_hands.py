@@ -7,46 +7,12 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import SIM_HANDS as HANDS
+from conftest import SIM_TASKS as TASKS
+from conftest import make_sim_env as make
 from gymnasium.utils.env_checker import check_env
 
 import manyhands  # noqa: F401  (registers the ids)
-from manyhands.robots.registry import build_hand, list_hands
-
-TASKS = {
-    "relocate": ("manyhands/Relocate-v0", {"object": "tomato_soup_can"}),
-    "relocate_potted": ("manyhands/Relocate-v0", {"object": "potted_meat_can"}),
-    "relocate_mustard": ("manyhands/Relocate-v0", {"object": "mustard_bottle"}),
-    "flip_mug": ("manyhands/FlipMug-v0", {}),
-    "open_door": ("manyhands/OpenDoor-v0", {}),
-}
-
-
-def _hand_params() -> list:
-    """Every registered hand; one whose module has not landed yet is skipped, not failed."""
-    params = []
-    for name in list_hands():
-        try:
-            build_hand(name)
-        except ModuleNotFoundError as exc:
-            if not (exc.name or "").startswith("manyhands"):
-                raise
-            params.append(pytest.param(name, marks=pytest.mark.skip(reason=f"hand module missing: {exc.name}")))
-            continue
-        params.append(name)
-    return params
-
-
-HANDS = _hand_params()
-_ENVS: dict[tuple[str, str], gym.Env] = {}
-
-
-def make(task: str, hand: str) -> gym.Env:
-    """A cached raw env (building each pair once keeps the suite fast)."""
-    key = (task, hand)
-    if key not in _ENVS:
-        env_id, kwargs = TASKS[task]
-        _ENVS[key] = gym.make(env_id, hand=hand, **kwargs).unwrapped
-    return _ENVS[key]
 
 
 def _hold_fingers(env) -> np.ndarray:

@@ -20,6 +20,7 @@ import aiohttp
 import cv2
 import numpy as np
 import pytest
+from conftest import wait_until
 
 from manyhands.data.recording import read_episode
 from manyhands.perception.drawn_hand import draw_open_hand, open_hand_landmarks
@@ -69,15 +70,6 @@ def console(tmp_path: Path):
                      detector_factory=lambda hand: NoHandDetector(hand)).start_in_thread()
     yield web
     web.stop_thread()
-
-
-def _wait(predicate, timeout: float = 20.0, every: float = 0.05) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(every)
-    return False
 
 
 # ------------------------------------------------------------------ protocol
@@ -214,8 +206,8 @@ def test_second_camera_is_busy_and_bad_messages_do_not_stop_the_loop(console: We
     stats = console.stats()
     assert stats["bad_messages"] == 5 and stats["busy_refused"] == 1
     assert stats["frames"] == 3 and console.controller.alive  # the loop kept going
-    assert _wait(lambda: console.controller.source.stats.used >= 1)
-    assert _wait(lambda: not console.stats()["camera_connected"])
+    assert wait_until(lambda: console.controller.source.stats.used >= 1)
+    assert wait_until(lambda: not console.stats()["camera_connected"])
 
 
 def test_an_unknown_command_from_the_operator_page_is_dropped(console: WebConsole) -> None:
@@ -313,7 +305,7 @@ def test_frames_over_the_websocket_drive_the_pipeline_and_record(tmp_path: Path,
             camera = asyncio.create_task(stream(http, 30, until=lambda: len(web.controller.results) >= 1))
             await asyncio.sleep(0.5)
             await command(operator, "start")
-            assert await asyncio.to_thread(_wait, lambda: mode() == "recording", 10), web.stats()
+            assert await asyncio.to_thread(wait_until, lambda: mode() == "recording", 10), web.stats()
             await asyncio.sleep(1.5)
             await command(operator, "save")
             await camera
@@ -322,14 +314,14 @@ def test_frames_over_the_websocket_drive_the_pipeline_and_record(tmp_path: Path,
             await asyncio.sleep(0.3)
             await command(operator, "start")
             await camera
-            assert await asyncio.to_thread(_wait, lambda: web.controller.source.stats.hold_frames >= 1, 10), \
+            assert await asyncio.to_thread(wait_until, lambda: web.controller.source.stats.hold_frames >= 1, 10), \
                 web.stats()
             assert mode() == "recording", web.stats()  # paused, not ended
             await stream(http, 1.0)  # reconnects into the same run
             stats = web.stats()
             assert stats["camera_connects"] == 4 and stats["mode"] == "recording", stats
             await command(operator, "discard")
-            assert await asyncio.to_thread(_wait, lambda: len(web.controller.results) >= 2, 10), web.stats()
+            assert await asyncio.to_thread(wait_until, lambda: len(web.controller.results) >= 2, 10), web.stats()
             # Third: stopped while recording; nothing recorded is lost.
             camera = asyncio.create_task(stream(http, 2))
             await asyncio.sleep(0.3)
@@ -379,7 +371,7 @@ def test_end_to_end_in_chromium(tmp_path: Path, hand_model: Path) -> None:
             camera.goto(web.url("camera"))
             operator.goto(web.url("operator"))
             assert camera.wait_for_function("window.cameraStats.state === 'connected'", timeout=20_000)
-            assert _wait(lambda: web.stats()["frames"] > 10)
+            assert wait_until(lambda: web.stats()["frames"] > 10)
             # Frames arrived and the pipeline calibrated on them.
             operator.wait_for_function("document.getElementById('mode').textContent === 'READY'", timeout=90_000)
             page = operator.evaluate("window.operatorStats")
@@ -429,9 +421,9 @@ def test_a_plain_browser_streams_and_draws_in_two_windows(tmp_path: Path, hand_m
     try:
         with PlainChromium(clip, [web.url("camera"), web.url("operator")], tmp_path / "profile", CHROMIUM) as browser:
             # A page in a background tab would be throttled to about 1 frame a second.
-            assert _wait(lambda: web.stats()["camera_fps"] > 20 and web.stats()["operator_paint_fps"] > 5, 60)
+            assert wait_until(lambda: web.stats()["camera_fps"] > 20 and web.stats()["operator_paint_fps"] > 5, 60)
             # The camera page reports its own counters once a second.
-            assert _wait(lambda: web.stats()["camera_page"].get("sent", 0) > 20, 10)
+            assert wait_until(lambda: web.stats()["camera_page"].get("sent", 0) > 20, 10)
         assert browser.process.poll() is not None  # stopped on leaving the block
     finally:
         web.stop_thread()

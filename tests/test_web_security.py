@@ -25,6 +25,7 @@ import aiohttp
 import cv2
 import numpy as np
 import pytest
+from conftest import wait_until
 
 from manyhands.errors import UserError
 from manyhands.perception.types import CameraFrame, LandmarkFrame
@@ -62,15 +63,6 @@ class ClockDetector:
             raise RuntimeError("simulated detector crash")
         self.timestamps.append(frame.timestamp)
         return LandmarkFrame.missing(frame.timestamp, frame.index, frame.size)
-
-
-def _wait(predicate, timeout: float = 20.0, every: float = 0.05) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(every)
-    return False
 
 
 async def _raw_get(port: int, target: str, headers: str = "") -> tuple[int, bytes]:
@@ -312,7 +304,7 @@ def test_odd_values_and_deep_json_on_both_sockets_are_dropped_and_the_sockets_li
 def test_capture_times_far_from_the_server_clock_are_dropped_and_the_detector_keeps_its_own_clock(
         console: WebConsole) -> None:
     url = f"ws://127.0.0.1:{console.port}/ws/camera?token={console.options.token}"
-    assert _wait(lambda: console.stats()["mode"] == "calibrating")
+    assert wait_until(lambda: console.stats()["mode"] == "calibrating")
     before = console.stats()
     used_before = console.controller.source.stats.used
 
@@ -339,7 +331,7 @@ def test_capture_times_far_from_the_server_clock_are_dropped_and_the_detector_ke
     assert stats["clock_dropped"] - before["clock_dropped"] == 5
     assert stats["bad_messages"] - before["bad_messages"] == 1  # NaN is no time at all
     assert stats["frames"] - before["frames"] == 10
-    assert _wait(lambda: console.controller.source.stats.used - used_before >= 5)
+    assert wait_until(lambda: console.controller.source.stats.used - used_before >= 5)
     detector = console.made[-1]
     stamps = np.array(detector.timestamps)
     assert np.all(np.diff(stamps) > 0)  # strictly increasing
@@ -458,10 +450,10 @@ def test_a_stage_that_keeps_failing_stops_and_a_command_tries_again(tmp_path: Pa
             operator = await http.ws_connect(f"{base}/ws/operator?token={token}")
             camera = asyncio.create_task(_stream(http, f"{base}/ws/camera?token={token}", 20))
             seen = await _operator_messages_until(operator, lambda m: m.get("type") == "error", 15)
-            await asyncio.to_thread(_wait, lambda: not web.controller.alive, 5)
+            await asyncio.to_thread(wait_until, lambda: not web.controller.alive, 5)
             stopped = (web.controller.alive, web.stats()["pipeline"]["restarts"])
             await operator.send_json({"type": "command", "command": "recalibrate"})
-            back = await asyncio.to_thread(_wait, lambda: len(made) == 4 and made[3].timestamps, 15)
+            back = await asyncio.to_thread(wait_until, lambda: len(made) == 4 and made[3].timestamps, 15)
             camera.cancel()
             await operator.close()
             return seen, stopped, back
@@ -490,7 +482,7 @@ def test_a_detector_that_cannot_be_made_is_reported_as_such(tmp_path: Path, monk
     web = WebConsole(tmp_path / "demos", ConsoleConfig(), ServerOptions(port=0), detector_factory=factory)
     web.start_in_thread()
     try:
-        assert _wait(lambda: len(calls) == 2 and web.stats()["mode"] == "calibrating", 15)
+        assert wait_until(lambda: len(calls) == 2 and web.stats()["mode"] == "calibrating", 15)
         health = web.stats()["pipeline"]
     finally:
         web.stop_thread()
