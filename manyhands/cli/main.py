@@ -36,7 +36,9 @@ GROUPS = (
     Group("manyhands.cli.translate"),
     Group("manyhands.cli.serve"),
     Group("manyhands.cli.retarget"),
+    Group("manyhands.cli.real"),
     Group("manyhands.cli.learn", ("torch",), "learn", "train, eval, report, ablate"),
+    Group("manyhands.cli.table", ("torch",), "learn", "table"),
 )
 
 
