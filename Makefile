@@ -16,6 +16,7 @@ demo: $(BIN)/.installed  ## the main job on the embedded default (no camera, no 
 	$(BIN)/manyhands demo --out out/demo
 
 test: $(BIN)/.installed  ## the default (fast) test suite
+	@bash scripts/install_libusb.sh || echo "libusb-1.0 missing (apt-get install libusb-1.0-0): the Open3D tests will skip"
 	$(BIN)/pytest -q
 
 test-slow: $(BIN)/.installed  ## the multi-minute tests too

@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import os
 
 import cv2
 import numpy as np
@@ -31,13 +32,27 @@ from manyhands.real.calibration import (
 )
 from manyhands.real.depth_files import DepthFileSource, save_depth_npz
 from manyhands.real.object_models import AXIAL, object_model, rotation_error_deg
-from manyhands.real.perception import ObjectPoseEstimator
+from manyhands.real.perception import ObjectPoseEstimator, import_open3d
 from manyhands.real.synthetic_depth import D435Noise, DepthScene, GroundTruth, random_upright_pose
 from manyhands.sim.objects import OBJECTS, RELOCATE_OBJECTS
 from manyhands.sim.scene import look_at_quat, yaw_quat
 
 POSITION_TOLERANCE = 0.01  # m (issue #16)
 ROTATION_TOLERANCE = 10.0  # deg, modulo the object's symmetry
+
+
+def _open3d_problem() -> str | None:
+    try:
+        import_open3d()
+    except UserError as exc:
+        return str(exc)
+    return None
+
+
+# Open3D needs Debian's libusb-1.0-0 (scripts/install_libusb.sh). Without it the ICP tests skip
+# with the reason on a developer's machine; in CI (CI=true, which installs it) they fail instead.
+_MISSING = _open3d_problem()
+needs_open3d = pytest.mark.skipif(_MISSING is not None and not os.environ.get("CI"), reason=_MISSING or "")
 
 
 @functools.cache
@@ -129,6 +144,7 @@ def test_near_edges_cast_a_shadow_on_their_left_only():
 # ------------------------------------------------------------------ pose estimation
 
 
+@needs_open3d
 @pytest.mark.parametrize("name", RELOCATE_OBJECTS)
 def test_pose_within_1cm_and_10deg_on_rendered_d435_frames(name):
     scene = _scene(name)
@@ -145,6 +161,7 @@ def test_pose_within_1cm_and_10deg_on_rendered_d435_frames(name):
         assert np.allclose(quat_to_mat(pose.quat), pose.rotation, atol=1e-6)
 
 
+@needs_open3d
 def test_far_off_yaw_of_the_box_is_found_from_the_hypotheses():
     # 80 degrees from the blob's principal axis is no local ICP step: a seed among the hypotheses must catch it.
     name = "potted_meat_can"
@@ -156,6 +173,7 @@ def test_far_off_yaw_of_the_box_is_found_from_the_hypotheses():
         assert _errors(pose, truth, name)[1] < ROTATION_TOLERANCE
 
 
+@needs_open3d
 def test_table_plane_is_measured_not_assumed():
     # A calibration 6 mm low and tilted by 1.5 degrees: the RANSAC plane is where the table really is.
     name = "tomato_soup_can"
@@ -174,6 +192,7 @@ def test_table_plane_is_measured_not_assumed():
     assert np.linalg.norm(pose.position - (error @ np.r_[truth.position, 1.0])[:3]) < POSITION_TOLERANCE
 
 
+@needs_open3d
 def test_empty_or_objectless_depth_gives_none_with_a_reason():
     scene = _scene("mustard_bottle")
     estimator = ObjectPoseEstimator(object_model("mustard_bottle"), scene.intrinsics, scene.camera_to_world)
@@ -187,6 +206,7 @@ def test_empty_or_objectless_depth_gives_none_with_a_reason():
     assert estimator.estimate(nan_holes) is not None
 
 
+@needs_open3d
 def test_bad_depth_input_is_one_user_error():
     scene = _scene("mustard_bottle")
     estimator = ObjectPoseEstimator(object_model("mustard_bottle"), scene.intrinsics, scene.camera_to_world)
@@ -203,6 +223,7 @@ def test_bad_depth_input_is_one_user_error():
         ObjectPoseEstimator(object_model("mustard_bottle"), scene.intrinsics, np.diag([2.0, 1.0, 1.0, 1.0]))
 
 
+@needs_open3d
 @pytest.mark.slow
 @pytest.mark.parametrize("name", RELOCATE_OBJECTS)
 def test_pose_within_tolerance_in_90_percent_of_random_poses(name):
@@ -222,6 +243,7 @@ def test_pose_within_tolerance_in_90_percent_of_random_poses(name):
 # ------------------------------------------------------------------ recorded depth files
 
 
+@needs_open3d
 def test_npz_recording_reads_back_as_depth_frames(tmp_path):
     scene = _scene("tomato_soup_can")
     truth = GroundTruth(np.array([0.0, 0.05, 0.0505]), yaw_quat(0.0))
