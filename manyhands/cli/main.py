@@ -39,6 +39,7 @@ GROUPS = (
     Group("manyhands.cli.real"),
     Group("manyhands.cli.learn", ("torch",), "learn", "train, eval, report, ablate"),
     Group("manyhands.cli.table", ("torch",), "learn", "table"),
+    Group("manyhands.cli.deploy", ("torch",), "learn", "deploy"),
 )
 
 

@@ -53,13 +53,15 @@ class TwinGap:
     arm_kp_scale: float = 1.0  # stiffness of the arm's position servos
     encoder_offset: tuple[float, ...] = ()  # rad added to each reported hand position (CAN order)
     command_latency: float = 0.0  # s between a command's arrival and its effect
+    latency_jitter: float = 0.0  # s: each command waits command_latency + U(0, jitter), in arrival order
+    seed: int = 0  # of the jitter draws
 
     def __post_init__(self) -> None:
         for name in ("hand_torque_scale", "hand_damping_scale", "mass_scale", "arm_kp_scale"):
             if not getattr(self, name) > 0:
                 raise UserError(f"twin gap {name} must be positive, got {getattr(self, name)!r}")
-        if self.hand_friction < 0 or self.command_latency < 0:
-            raise UserError("twin gap hand_friction and command_latency must not be negative")
+        if self.hand_friction < 0 or self.command_latency < 0 or self.latency_jitter < 0:
+            raise UserError("twin gap hand_friction, command_latency and latency_jitter must not be negative")
         if self.encoder_offset and len(self.encoder_offset) != N_JOINTS:
             raise UserError(f"twin gap encoder_offset: expected {N_JOINTS} values, got {len(self.encoder_offset)}")
 
@@ -84,13 +86,16 @@ class Sent:
 
 
 class Twin:
-    """A real-time MuJoCo xArm6 + Allegro; drivers reach it through the responders built on it."""
+    """A real-time MuJoCo xArm6 + Allegro; drivers reach it through the responders built on it.
 
-    def __init__(self, config: TwinConfig | None = None) -> None:
+    ``spec``: a scene holding the xarm6_allegro (e.g. a task env's ``spec_scene``, with its
+    table and object; copied, not changed); None: the bare robot, its base at the origin.
+    """
+
+    def __init__(self, config: TwinConfig | None = None, spec: mujoco.MjSpec | None = None) -> None:
         self.config = config or TwinConfig()
         gap = self.config.gap
-        hand = build_xarm6_allegro()
-        spec = hand.spec
+        spec = spec.copy() if spec is not None else build_xarm6_allegro().spec
         spec.option.timestep = self.config.timestep
         max_torque = TORQUE_TO_PWM[4] * NM_PER_PWM * gap.hand_torque_scale
         for name in JOINT_NAMES:
@@ -123,6 +128,8 @@ class Twin:
         self._reset()
         self.sent: list[Sent] = []
         self._pending: deque[tuple[float, Callable[[], None]]] = deque()
+        self._rng = np.random.default_rng(gap.seed)
+        self._last_due = 0.0
         self._periodic: dict[str, list] = {}  # name -> [period, next_due, fn]
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -211,11 +218,14 @@ class Twin:
             return [s for s in self.sent if s.kind == kind]
 
     def _later(self, fn: Callable[[], None]) -> None:
-        latency = self.config.gap.command_latency
+        gap = self.config.gap
+        latency = gap.command_latency + (self._rng.uniform(0.0, gap.latency_jitter) if gap.latency_jitter else 0.0)
         if latency <= 0:
             fn()
         else:
-            self._pending.append((time.monotonic() + latency, fn))
+            # Never before an earlier command: a link delays its frames, it does not reorder them.
+            self._last_due = max(time.monotonic() + latency, self._last_due)
+            self._pending.append((self._last_due, fn))
 
     def command_arm(self, q) -> None:
         """Set the arm servos' position targets (after the command latency)."""
@@ -258,6 +268,29 @@ class Twin:
             return q, self.data.qvel[self._hand_vadr].copy()
 
     def site_pos(self, name: str) -> np.ndarray:
-        """World position of a model site (the arm base stands at the origin)."""
+        """World position of a model site (the bare robot's arm base stands at the origin)."""
         with self._lock:
             return self.data.site_xpos[self.model.site(name).id].copy()
+
+    def place_free_body(self, joint: str, pos, quat) -> None:
+        """Put a free-jointed body (the task object) at a world pose, at rest (the setup, not a command)."""
+        with self._lock:
+            j = self.model.joint(joint).id
+            qadr, vadr = self.model.jnt_qposadr[j], self.model.jnt_dofadr[j]
+            self.data.qpos[qadr:qadr + 3] = pos
+            self.data.qpos[qadr + 3:qadr + 7] = np.asarray(quat, float) / np.linalg.norm(quat)
+            self.data.qvel[vadr:vadr + 6] = 0.0
+            mujoco.mj_forward(self.model, self.data)
+
+    def body_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """World position and quaternion of a body (ground truth: for evaluation, never for a policy)."""
+        with self._lock:
+            b = self.model.body(name).id
+            return self.data.xpos[b].copy(), self.data.xquat[b].copy()
+
+    def snapshot(self, data: mujoco.MjData) -> None:
+        """Copy the current positions (and mocap poses) into ``data`` of the same model, for rendering."""
+        with self._lock:
+            data.qpos[:] = self.data.qpos
+            data.mocap_pos[:] = self.data.mocap_pos
+            data.mocap_quat[:] = self.data.mocap_quat

@@ -25,8 +25,9 @@ class TwinRig:
     """
 
     def __init__(self, config: TwinConfig | None = None, gains: PDGains | None = None,
-                 arm_rate_hz: float = 100.0, start: bool = True) -> None:
-        self.twin = Twin(config).start()
+                 arm_rate_hz: float = 100.0, start: bool = True, twin: Twin | None = None) -> None:
+        # ``twin``: one built already (e.g. a task scene's, :class:`~manyhands.real.gap.TwinScene`); config unused then.
+        self.twin = (twin or Twin(config)).start()
         # A fresh channel per rig: virtual buses on one channel name share traffic process-wide.
         channel = f"manyhands-twin-{next(_channels)}"
         self.twin_bus = can.Bus(channel=channel, interface="virtual")

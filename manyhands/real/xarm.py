@@ -101,7 +101,10 @@ class XArm:
         wrapper = _sdk("xarm.wrapper")
         if wrapper is None:
             raise UserError("the xArm driver needs the SDK: pip install 'manyhands[real]'")
-        api = wrapper.XArmAPI(ip, is_radian=True)
+        try:
+            api = wrapper.XArmAPI(ip, is_radian=True)
+        except Exception as exc:  # noqa: BLE001 -- the SDK raises a bare Exception for a refused socket
+            raise UserError(f"no xArm controller at {ip} (TCP 502): {exc}") from None
         if not api.connected:
             raise UserError(f"cannot reach the xArm controller at {ip} (TCP 502)")
         return cls(api, **kwargs)

@@ -1,0 +1,44 @@
+"""``manyhands deploy``: run a trained policy on the twin or the real xArm6 + Allegro (manyhands.real.deploy)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``deploy`` command."""
+    p = subparsers.add_parser("deploy", help="run a trained policy on the twin or the real robot, logging every step")
+    p.add_argument("run", type=Path, help="a training run folder (manyhands train --out RUN)")
+    p.add_argument("--robot", choices=("twin", "xarm6_allegro"), default="twin")
+    p.add_argument("--arm-ip", help="the xArm controller's IP (xarm6_allegro)")
+    p.add_argument("--can-channel", help="the Allegro's socketcan channel, e.g. can0 (xarm6_allegro)")
+    p.add_argument("--calibration", type=Path, help="the camera's calibration JSON (xarm6_allegro)")
+    p.add_argument("--camera", default="realsense", help="depth source of the real setup (realsense[:SERIAL])")
+    p.add_argument("--task", default="relocate", help="relocate")
+    p.add_argument("--object", default="tomato_soup_can", help="tomato_soup_can, potted_meat_can, mustard_bottle")
+    p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--steps", type=int, help="steps per episode (default: the task's horizon)")
+    p.add_argument("--seed", type=int, default=0, help="episode k draws its target with seed + k")
+    p.add_argument("--out", type=Path, help="folder for the episodes and view.mp4 (needed unless --dry-run)")
+    p.add_argument("--dry-run", action="store_true", help="send nothing: print the commands it would send")
+    p.add_argument("--dry-run-steps", type=int, default=10, help="commands to print in a dry run")
+    p.add_argument("--full-speed", action="store_true", help="lift the real robot's slow mode")
+    p.add_argument("--no-view", action="store_true", help="write no view.mp4")
+    p.set_defaults(func=_deploy)
+
+
+def _deploy(args: argparse.Namespace) -> int:
+    from manyhands.errors import UserError
+    from manyhands.real.deploy import DeployOptions, deploy
+
+    if args.out is None and not args.dry_run:
+        raise UserError("--out is needed (a folder for the episodes), unless --dry-run")
+    options = DeployOptions(
+        run=args.run, out=args.out or Path("."), robot=args.robot, task=args.task, object=args.object,
+        episodes=args.episodes, steps=args.steps, arm_ip=args.arm_ip, can_channel=args.can_channel,
+        calibration=args.calibration, camera=args.camera, dry_run=args.dry_run, dry_run_steps=args.dry_run_steps,
+        full_speed=args.full_speed, seed=args.seed, view=not args.no_view,
+    )
+    deploy(options)
+    return 0
