@@ -210,6 +210,82 @@ def test_sampler_is_identical_with_one_and_two_workers() -> None:
     assert not np.array_equal(other[0].obs, one[0].obs)
 
 
+def test_envs_per_worker_groups_do_not_depend_on_the_worker_count() -> None:
+    torch.manual_seed(0)
+    arrays = policy_arrays(GaussianMLPPolicy(3, 1))
+    one = LocalSampler(PENDULUM, workers=1, envs_per_worker=3).sample(arrays, 7, seed=7, iteration=2)
+    again = LocalSampler(PENDULUM, workers=1, envs_per_worker=3).sample(arrays, 7, seed=7, iteration=2)
+    two_sampler = LocalSampler(PENDULUM, workers=2, envs_per_worker=3)
+    try:
+        two = two_sampler.sample(arrays, 7, seed=7, iteration=2)
+    finally:
+        two_sampler.close()
+    assert len(one) == 7 and [t.seed for t in one] == [t.seed for t in two] == [t.seed for t in again]
+    for a, b, c in zip(one, two, again):
+        assert np.array_equal(a.obs, b.obs) and np.array_equal(a.actions, b.actions)
+        assert np.array_equal(a.rewards, b.rewards) and np.array_equal(a.obs, c.obs)
+        assert a.length == 20 and a.obs.shape == (20, 3) and a.last_obs.shape == (3,)
+    # The lockstep episodes are distinct episodes, not copies of one another.
+    assert not np.array_equal(one[0].obs, one[1].obs)
+
+
+def test_the_fast_path_keeps_wrappers_that_change_numbers() -> None:
+    import gymnasium
+    from gymnasium.wrappers import TransformReward
+
+    from manyhands.learn.sampler import rollout_batch, trajectory_seed
+
+    torch.manual_seed(0)
+    arrays = policy_arrays(GaussianMLPPolicy(3, 1))
+    plain = [gymnasium.make("Pendulum-v1", max_episode_steps=5) for _ in range(2)]
+    doubled = [TransformReward(gymnasium.make("Pendulum-v1", max_episode_steps=5), lambda r: 2 * r)
+               for _ in range(2)]
+    seqs = [trajectory_seed(0, 0, 0, i) for i in range(2)]
+    a = rollout_batch(plain, arrays, seqs, deterministic=False)
+    b = rollout_batch(doubled, arrays, seqs, deterministic=False)
+    assert [t.length for t in a] == [5, 5] == [t.length for t in b]
+    assert all(np.array_equal(2 * x.rewards, y.rewards) and np.array_equal(x.obs, y.obs) for x, y in zip(a, b))
+
+
+def test_the_numpy_value_fit_follows_autograd_and_torch_adam() -> None:
+    from manyhands.learn.sampler import Trajectory
+    from manyhands.learn.value_fit import ValueFit, discounted_returns
+
+    rng = np.random.default_rng(0)
+    paths = [Trajectory(rng.standard_normal((30, 3)).astype(np.float32), np.zeros((30, 1), np.float32),
+                        rng.standard_normal(30), np.zeros(3, np.float32), False, False, i) for i in range(4)]
+    torch.manual_seed(0)
+    fast, ref = ValueMLP(3), ValueMLP(3)
+    ref.load_state_dict(fast.state_dict())
+    fit = ValueFit(fast, 30, 0.99, epochs=2, batch_size=16, lr=1e-2, seed=1)
+    # The reference: autograd on the loss of ValueFit.fit, torch's Adam, the same minibatch order.
+    opt = torch.optim.Adam(ref.parameters(), lr=1e-2)
+    obs = torch.as_tensor(np.concatenate([p.obs for p in paths]))
+    t = torch.as_tensor(np.concatenate([np.arange(30)] * 4), dtype=torch.float32) / 30
+    ret = torch.as_tensor(np.concatenate([discounted_returns(p.rewards, 0.99) for p in paths]), dtype=torch.float32)
+    ref.return_scale.fill_(float(ret.abs().mean()))
+    ref.scale_fitted.fill_(True)
+    for iteration in range(2):
+        mse = fit.fit(paths, iteration)
+        generator = torch.Generator().manual_seed(1 * 100_003 + iteration)
+        for _ in range(2):
+            order = torch.randperm(len(obs), generator=generator)
+            for start in range(0, len(obs), 16):
+                idx = order[start:start + 16]
+                loss = (((ref(obs[idx], t[idx]) - ret[idx]) / ref.return_scale) ** 2).mean()
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+    with torch.no_grad():
+        assert mse == pytest.approx(float(((ref(obs, t) - ret) ** 2).mean()), rel=1e-4)
+    for a, b in zip(fast.parameters(), ref.parameters()):
+        assert torch.allclose(a, b, atol=1e-5)
+    # Adam's state is the torch optimizer's, in its format: a checkpoint resumes it.
+    state, ref_state = fit.optimizer.state_dict()["state"], opt.state_dict()["state"]
+    assert float(state[0]["step"]) == float(ref_state[0]["step"]) == 2 * 2 * 8
+    assert torch.allclose(state[0]["exp_avg_sq"], ref_state[0]["exp_avg_sq"], rtol=1e-3, atol=1e-10)
+
+
 @pytest.mark.slow
 def test_ray_backend_gives_the_local_rollouts() -> None:
     ray = pytest.importorskip("ray")
@@ -368,8 +444,9 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path, monkeypat
     killed = tmp_path / "killed"
     with pytest.raises(KeyboardInterrupt):
         main(_train_args(killed, demos, 4, *args))
-    # Iterations 0-2 were logged, the checkpoint holds 0-1: iteration 2 is lost and redone.
-    assert len((killed / "progress.csv").read_text().strip().splitlines()) == 1 + 3
+    # Iterations 0-1 were logged (iteration 2's row comes with its value fit, which runs while iteration
+    # 3 samples), the checkpoint holds 0-1: iteration 2 is lost and redone.
+    assert len((killed / "progress.csv").read_text().strip().splitlines()) == 1 + 2
     assert json.loads((killed / "checkpoint" / "state.json").read_text())["next_iteration"] == 2
     monkeypatch.setattr(sampler_module.LocalSampler, "sample", real_sample)
     train(load_config(killed), resume=True, progress=False)
@@ -444,9 +521,10 @@ def test_algorithm_settings_are_flags_and_reach_the_config(tmp_path: Path) -> No
     flags = ["--gamma", "0.9", "--gae-lambda", "0.8", "--cg-iters", "3", "--cg-damping", "0.01",
              "--vf-epochs", "1", "--vf-batch-size", "16", "--vf-lr", "0.01", "--bc-epochs", "2", "--bc-lr", "0.01",
              "--lambda0", "0.2", "--demo-weight", "mjrl", "--bc-log-std", "demos", "--hidden", "8", "8",
-             "--init-log-std", "-1"]
+             "--init-log-std", "-1", "--envs-per-worker", "3"]
     assert main(_train_args(tmp_path / "run", demos, 1, *flags)) == 0
     config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["envs_per_worker"] == 3 and config["format"] == 3
     assert config["algo_args"] == {
         "gamma": 0.9, "gae_lambda": 0.8, "step_size": 0.05, "cg_iters": 3, "cg_damping": 0.01,
         "fisher_subsample": 1, "vf_epochs": 1, "vf_batch_size": 16, "vf_lr": 0.01, "lambda0": 0.2,

@@ -301,8 +301,10 @@ def test_a_format_1_config_json_still_loads_with_the_defaults_it_ran_with(tmp_pa
     assert config.algo == "dapg" and config.algo_args.lambda0 == 0.1 and config.hidden == (32, 32)
     # The fields added since take the defaults those runs used.
     assert (config.init_log_std, config.bc.log_std, config.algo_args.demo_weight) == (-0.5, "init", "paper")
+    # envs_per_worker's default changed with format 3: an older run gets the 1 it ran with.
+    assert config.envs_per_worker == 1
     written = config.to_dict()
-    assert written["format"] == 2 and TrainConfig.from_dict(written) == config
+    assert written["format"] == 3 and TrainConfig.from_dict(written) == config
     old = json.loads(FORMAT_1_CONFIG)
     assert {k: v for k, v in written.items() if k in old and k != "out"} == {
         k: v for k, v in old.items() if k not in ("out", "bc", "algo_args")} | {
@@ -313,8 +315,8 @@ def test_a_config_json_of_a_newer_format_is_refused(tmp_path: Path) -> None:
     from manyhands.errors import UserError
     from manyhands.learn.config import load_config
 
-    (tmp_path / "config.json").write_text(json.dumps({**json.loads(FORMAT_1_CONFIG), "format": 3}))
-    with pytest.raises(UserError, match="format 3"):
+    (tmp_path / "config.json").write_text(json.dumps({**json.loads(FORMAT_1_CONFIG), "format": 4}))
+    with pytest.raises(UserError, match="format 4"):
         load_config(tmp_path)
 
 

@@ -12,7 +12,8 @@ named by the run folder.
 ``config.json`` is :func:`~manyhands.learn.options.to_plain` of the config (``asdict``)
 plus ``format`` and, for readers, ``task``, ``hand`` and ``run_name``. Files of format
 1 (no ``format`` key, written before the fields of format 2 existed) still load: a
-field they lack takes its default, which is what those runs used.
+field they lack takes its default, which is what those runs used -- except
+``envs_per_worker``, whose default became 10 with format 3: older files get 1.
 """
 
 from __future__ import annotations
@@ -46,7 +47,9 @@ DEFAULT_ENV_ID = "manyhands/Relocate-v0"
 # depend only on (seed, iteration), whatever the workers or backend), or, for
 # ``iterations``, only how long the run goes on. Every other field must match.
 RESUMABLE = ("iterations", "workers", "backend", "address", "checkpoint_every")
-CONFIG_FORMAT = 2  # 2: "format" written, init_log_std, bc.log_std and algo_args.demo_weight added
+CONFIG_FORMAT = 3  # 2: "format" written, init_log_std, bc.log_std and algo_args.demo_weight added; 3: envs_per_worker
+# Fields added after format 1 whose default then differs from what older runs did (format, value they ran with).
+_OLD_DEFAULTS = {"envs_per_worker": (3, 1)}
 _DERIVED = ("task", "hand", "run_name")  # written by to_dict for readers, recomputed on load
 # Present in every config.json ever written; refused when absent rather than defaulted.
 _REQUIRED = ("algo", "env", "seed", "iterations", "trajectories_per_iter")
@@ -94,6 +97,9 @@ class TrainConfig:
     """episodes sampled per update (mjrl's number)"""
     workers: int | None = None
     """rollout processes (none: one per CPU core)"""
+    envs_per_worker: int = 10
+    """envs each rollout process steps in lockstep, with one policy evaluation per step for all \
+(episodes run in fixed groups of this size, so the numbers do not depend on --workers)"""
     backend: Backend = "local"
     """where rollouts run: local (a process pool) or ray"""
     address: str | None = None
@@ -125,6 +131,7 @@ class TrainConfig:
         self.iterations = _integer("iterations", self.iterations, 0)
         self.trajectories_per_iter = _integer("trajectories_per_iter", self.trajectories_per_iter, 1)
         self.workers = _integer("workers", self.workers, 1, optional=True)
+        self.envs_per_worker = _integer("envs_per_worker", self.envs_per_worker, 1)
         if self.backend not in BACKENDS:
             raise UserError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         self.address = _text("address", self.address, optional=True)
@@ -182,6 +189,9 @@ class TrainConfig:
             if algo not in ALGOS:
                 raise UserError(f"algo: unknown algorithm {algo!r} (choose from {', '.join(ALGOS)})")
             body.setdefault("out", ".")
+            for name, (since, old) in _OLD_DEFAULTS.items():
+                if version < since:
+                    body.setdefault(name, old)
             return from_plain(cls, body, overrides={"algo_args": ARGS_CLASS[algo]})
         except UserError as exc:
             raise UserError(f"{source}: {exc}") from None

@@ -130,10 +130,8 @@ class NPG:
 
     def build_batch(self, paths: Sequence[Trajectory], iteration: int) -> PolicyBatch:
         """On-policy samples with normalized GAE advantages (``iteration`` is unused by NPG)."""
-        advantages = []
-        for traj in paths:
-            values, last = self.value_fit.predict(traj)
-            advantages.append(gae(traj.rewards, values, self.args.gamma, self.args.gae_lambda, last))
+        advantages = [gae(traj.rewards, values, self.args.gamma, self.args.gae_lambda, last)
+                      for traj, (values, last) in zip(paths, self.value_fit.predict_all(paths))]
         adv = np.concatenate(advantages)
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         return PolicyBatch(
@@ -145,26 +143,36 @@ class NPG:
     # ---- 2. the policy update ----------------------------------------------
     def surrogate(self, batch: PolicyBatch, old_logp: torch.Tensor, old_logp_extra: torch.Tensor | None) -> torch.Tensor:
         """sum_i ratio_i A_i / N (+ sum_j ratio_j w_j / N): its gradient at theta_old is g (or g_aug)."""
+        extra_mean = None if batch.extra_obs is None else self.policy.mean(batch.extra_obs)
+        return self._surrogate_of(batch, self.policy.mean(batch.obs), extra_mean, old_logp, old_logp_extra)
+
+    def _surrogate_of(self, batch: PolicyBatch, mean: torch.Tensor, extra_mean: torch.Tensor | None,
+                      old_logp: torch.Tensor, old_logp_extra: torch.Tensor | None) -> torch.Tensor:
+        """:meth:`surrogate` given the policy's means on the batch (and on the extra term's states)."""
         n = batch.obs.shape[0]
-        ratio = (self.policy.log_prob(batch.obs, batch.actions) - old_logp).exp()
+        log_std = self.policy.clamped_log_std()
+        ratio = (self.policy.log_prob_of_mean(mean, log_std, batch.actions) - old_logp).exp()
         value = (ratio * batch.advantages).sum() / n
         if batch.extra_obs is not None:
             # Kept as a separate term so that zero weights leave the gradient bit-identical.
-            ratio_extra = (self.policy.log_prob(batch.extra_obs, batch.extra_actions) - old_logp_extra).exp()
-            value = value + (ratio_extra * batch.extra_weights).sum() / n
+            logp_extra = self.policy.log_prob_of_mean(extra_mean, log_std, batch.extra_actions)
+            value = value + ((logp_extra - old_logp_extra).exp() * batch.extra_weights).sum() / n
         return value
 
-    def fisher_operator(self, obs: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+    def fisher_operator(self, obs: torch.Tensor, mean: torch.Tensor | None = None) -> Callable[[torch.Tensor], torch.Tensor]:
         """v -> (F + damping I) v, F the Hessian of the mean KL(pi_old || pi) at the current parameters.
 
         The KL's gradient graph is built once; each product is then one backward
-        pass through it (CG calls this 10 times per update).
+        pass through it (CG calls this 10 times per update). ``mean``: the policy's
+        mean on ``obs`` with its graph, when the caller has it (with
+        ``fisher_subsample`` 1), which saves a forward pass.
         """
-        obs = obs[:: self.args.fisher_subsample]
         params = [p for p in self.policy.parameters() if p.requires_grad]
-        with torch.no_grad():
-            old_mean, old_log_std = self.policy.mean(obs), self.policy.clamped_log_std().clone()
-        kl = self.policy.kl_from(obs, old_mean, old_log_std)
+        log_std = self.policy.clamped_log_std()
+        if mean is None or self.args.fisher_subsample != 1:
+            mean = self.policy.mean(obs[:: self.args.fisher_subsample])
+        old_mean, old_log_std = mean.detach(), log_std.detach().clone()
+        kl = self.policy.kl_of_mean(mean, log_std, old_mean, old_log_std)
         flat = torch.cat([g.reshape(-1) for g in torch.autograd.grad(kl, params, create_graph=True)])
 
         def product(vector: torch.Tensor) -> torch.Tensor:
@@ -179,22 +187,30 @@ class NPG:
 
     def update_policy(self, batch: PolicyBatch) -> dict[str, float]:
         """One natural-gradient step on ``batch``; returns diagnostics (surrogate gain, KL, step)."""
-        with torch.no_grad():
-            old_logp = self.policy.log_prob(batch.obs, batch.actions)
-            old_logp_extra = (None if batch.extra_obs is None
-                              else self.policy.log_prob(batch.extra_obs, batch.extra_actions))
-            old_mean, old_log_std = self.policy.mean(batch.obs), self.policy.clamped_log_std().clone()
         params = [p for p in self.policy.parameters() if p.requires_grad]
-        surr = self.surrogate(batch, old_logp, old_logp_extra)
-        grad = torch.cat([g.reshape(-1) for g in torch.autograd.grad(surr, params)])
-        fisher = self.fisher_operator(batch.obs)
+        # One forward pass (with its graph) gives the old policy's numbers, the gradient and the Fisher's graph.
+        mean = self.policy.mean(batch.obs)
+        extra_mean = None if batch.extra_obs is None else self.policy.mean(batch.extra_obs)
+        old_log_std = self.policy.clamped_log_std().detach().clone()
+        old_mean = mean.detach()
+        old_logp = self.policy.log_prob_of_mean(old_mean, old_log_std, batch.actions)
+        old_logp_extra = (None if extra_mean is None
+                          else self.policy.log_prob_of_mean(extra_mean.detach(), old_log_std, batch.extra_actions))
+        surr = self._surrogate_of(batch, mean, extra_mean, old_logp, old_logp_extra)
+        reuse = self.args.fisher_subsample == 1
+        grad = torch.cat([g.reshape(-1) for g in torch.autograd.grad(surr, params, retain_graph=reuse)])
+        fisher = self.fisher_operator(batch.obs, mean if reuse else None)
         direction = conjugate_gradient(fisher, grad, self.args.cg_iters)
         old_params = flat_params(self.policy)
         stats = self._apply_step(batch, old_params, grad, direction, fisher, old_logp, old_logp_extra)
         self.policy.floor_log_std_()
         with torch.no_grad():
-            stats["kl"] = float(self.policy.kl_from(batch.obs, old_mean, old_log_std))
-            stats["surrogate_gain"] = float(self.surrogate(batch, old_logp, old_logp_extra) - surr.detach())
+            new_mean = self.policy.mean(batch.obs)
+            new_extra = None if batch.extra_obs is None else self.policy.mean(batch.extra_obs)
+            stats["kl"] = float(self.policy.kl_of_mean(new_mean, self.policy.clamped_log_std(), old_mean,
+                                                       old_log_std))
+            stats["surrogate_gain"] = float(self._surrogate_of(batch, new_mean, new_extra, old_logp, old_logp_extra)
+                                            - surr.detach())
         stats["grad_norm"] = float(grad.norm())
         return stats
 

@@ -93,13 +93,21 @@ class GaussianMLPPolicy(nn.Module):
 
     def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """log pi(a|s) per sample."""
-        log_std = self.clamped_log_std()
-        z = (actions - self.mean(obs)) / log_std.exp()
+        return self.log_prob_of_mean(self.mean(obs), self.clamped_log_std(), actions)
+
+    def log_prob_of_mean(self, mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """log N(a; mean, exp(log_std)^2) per sample (:meth:`log_prob` with the mean already computed)."""
+        z = (actions - mean) / log_std.exp()
         return -0.5 * (z**2).sum(-1) - log_std.sum() - 0.5 * self.act_dim * math.log(2 * math.pi)
 
     def kl_from(self, obs: torch.Tensor, old_mean: torch.Tensor, old_log_std: torch.Tensor) -> torch.Tensor:
         """Mean KL(pi_old || pi_theta) over ``obs`` (closed form for diagonal Gaussians)."""
-        mean, log_std = self.mean(obs), self.clamped_log_std()
+        return self.kl_of_mean(self.mean(obs), self.clamped_log_std(), old_mean, old_log_std)
+
+    @staticmethod
+    def kl_of_mean(mean: torch.Tensor, log_std: torch.Tensor, old_mean: torch.Tensor,
+                   old_log_std: torch.Tensor) -> torch.Tensor:
+        """:meth:`kl_from` with the new mean already computed."""
         var, old_var = (2 * log_std).exp(), (2 * old_log_std).exp()
         kl = log_std - old_log_std + (old_var + (old_mean - mean) ** 2) / (2 * var) - 0.5
         return kl.sum(-1).mean()

@@ -6,6 +6,10 @@ A run directory holds
   rebuild env, policy and algorithm; checked field by field when read);
 * ``progress.csv`` -- one row per iteration (``ROW_KEYS``): return, success rate,
   seconds per phase (sampling, policy update, value fit), env steps per second;
+  the value fit of iteration k runs on the main process while the workers sample
+  iteration k+1 (it does not change the policy they sample with), so row k is
+  written then, and ``time_sampling`` of k+1 includes whatever of that fit outlasted
+  the sampling;
 * ``tb/`` -- the same numbers for TensorBoard (``charts/``, ``losses/``, ``timings/``);
 * ``checkpoint/`` and ``checkpoint.prev/`` -- the newest and the previous good
   checkpoint (networks, value optimizer, ``state.json``, ``manifest.json``); see
@@ -26,7 +30,7 @@ from __future__ import annotations
 import csv
 import json
 import time
-from dataclasses import fields, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -167,6 +171,15 @@ def _make_algo(config: TrainConfig, policy: GaussianMLPPolicy, value: ValueMLP, 
     return algo, algo.value_fit
 
 
+@dataclass
+class _Pending:
+    """An iteration sampled and updated whose value fit, row and checkpoint are still to come."""
+
+    iteration: int
+    paths: list[Trajectory]
+    row: dict[str, float]
+
+
 def _resumed_config(config: TrainConfig) -> TrainConfig:
     """The run's saved config, with the fields a resume may change taken from ``config``."""
     saved = load_config(config.out)
@@ -218,14 +231,37 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, torc
         tmp.write_text(json.dumps(config.to_dict(), indent=1))
 
     logger = _Logger(run_dir, state["next_iteration"])
-    sampler = make_sampler(config.env, config.backend, config.workers, config.address)
+    sampler = make_sampler(config.env, config.backend, config.workers, config.address, config.envs_per_worker)
     start_wall = time.perf_counter() - state["wall_time"]
     bar = tqdm(range(state["next_iteration"], iterations), desc=config.run_name, disable=not progress,
                initial=state["next_iteration"], total=iterations)
+    pending: list[_Pending] = []  # the iteration whose value fit is still to do (at most one)
+
+    def finish_pending() -> None:
+        """Value fit, row and checkpoint of the pending iteration (run while the workers sample the next)."""
+        if not pending:
+            return
+        done = pending.pop()
+        t0 = time.perf_counter()
+        done.row["value_mse"] = value_fit.fit(done.paths, done.iteration)
+        t1 = time.perf_counter()
+        it = done.iteration
+        done.row.update(time_value_fit=t1 - t0, time_iteration=done.row["time_iteration"] + t1 - t0,
+                        wall_time=t1 - start_wall)
+        logger.log(done.row)
+        bar.set_postfix(ret=f"{done.row['mean_return']:.1f}", success=f"{done.row['success_rate']:.2f}")
+        state["next_iteration"], state["wall_time"] = it + 1, t1 - start_wall
+        if (it + 1) % config.checkpoint_every == 0 or it + 1 == iterations:
+            save_checkpoint(run_dir, policy, value_fit, state)
+
     try:
         for it in bar:
             t0 = time.perf_counter()
-            paths = sampler.sample(policy_arrays(policy), config.trajectories_per_iter, config.seed, it)
+            # The value fit of iteration it-1 does not touch the policy that samples iteration it: it runs
+            # meanwhile, on the main process, with the same numbers as if it had run first.
+            paths = sampler.sample(policy_arrays(policy), config.trajectories_per_iter, config.seed, it,
+                                   while_waiting=finish_pending)
+            finish_pending()  # (a sampler that ran it already leaves nothing)
             t1 = time.perf_counter()
             if not bool(policy.normalizer.fitted):
                 # RL without demos: normalize with the first batch (the policy is near zero-mean then anyway).
@@ -239,19 +275,14 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, torc
                 if batch.extra_weights is not None:
                     stats["demo_weight"] = float(batch.extra_weights[0]) if len(batch.extra_weights) else 0.0
             t2 = time.perf_counter()
-            stats["value_mse"] = value_fit.fit(paths, it)
-            t3 = time.perf_counter()
             steps = sum(p.length for p in paths)
             state["env_steps"] += steps
             row = {"iteration": it, "env_steps": state["env_steps"], **path_stats(paths),
-                   "time_sampling": t1 - t0, "time_policy_update": t2 - t1, "time_value_fit": t3 - t2,
-                   "time_iteration": t3 - t0, "steps_per_second": steps / max(t1 - t0, 1e-9),
-                   "log_std_mean": float(policy.log_std.detach().mean()), "wall_time": t3 - start_wall, **stats}
-            logger.log(row)
-            bar.set_postfix(ret=f"{row['mean_return']:.1f}", success=f"{row['success_rate']:.2f}")
-            state["next_iteration"], state["wall_time"] = it + 1, t3 - start_wall
-            if (it + 1) % config.checkpoint_every == 0 or it + 1 == iterations:
-                save_checkpoint(run_dir, policy, value_fit, state)
+                   "time_sampling": t1 - t0, "time_policy_update": t2 - t1, "time_iteration": t2 - t0,
+                   "steps_per_second": steps / max(t1 - t0, 1e-9),
+                   "log_std_mean": float(policy.log_std.detach().mean()), **stats}
+            pending.append(_Pending(it, paths, row))
+        finish_pending()  # the last iteration's: no sampling left to overlap it with
         if not has_checkpoint(run_dir):  # zero iterations (e.g. BC warm start only)
             save_checkpoint(run_dir, policy, value_fit, state)
     finally:

@@ -3,7 +3,15 @@
 Reproducibility: trajectory i of iteration k in a run with seed s draws its env
 reset seed and its action noise from ``SeedSequence([s, stream, k, i])``, so the
 rollouts do not depend on how the trajectories are split among workers (1 or 16
-local processes, or Ray) -- only on (seed, iteration, index).
+local processes, or Ray) -- only on (seed, iteration, index) and ``envs_per_worker``.
+
+Speed: each worker steps ``envs_per_worker`` envs in lockstep (:func:`rollout_batch`)
+with one policy evaluation per step for all of them, and steps a Gymnasium env past
+wrappers that change no number (``TimeLimit``, ``OrderEnforcing``,
+``PassiveEnvChecker``; the time limit is kept here). Episodes run in fixed groups of
+``envs_per_worker`` consecutive indices and workers get whole groups, because a row
+of a matrix product can depend on how many rows it has: so the numbers depend on
+``envs_per_worker`` (it is part of a run's config) but not on ``workers``.
 
 Workers never import torch: they get the policy as NumPy arrays
 (:func:`manyhands.learn.policies.policy_arrays`) and evaluate its mean with
@@ -19,11 +27,13 @@ import concurrent.futures
 import itertools
 import multiprocessing
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+import gymnasium
 import numpy as np
+from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
 
 from manyhands.errors import UserError
 from manyhands.learn.envs import EnvSpec
@@ -84,51 +94,126 @@ def _success(info: dict[str, Any]) -> bool:
     return bool(info.get("success", info.get("goal_achieved", False)))
 
 
+# Wrappers that change no number of a step: a chain of only these may be stepped past
+# (the time limit kept by the sampler), saving their Python calls on every step.
+_TRANSPARENT_WRAPPERS = (TimeLimit, OrderEnforcing, PassiveEnvChecker)
+
+
+def _fast_target(env: Any) -> tuple[Any, int | None]:
+    """The env to step and the time limit to apply: the raw env when every wrapper is transparent."""
+    limit, inner = None, env
+    while isinstance(inner, gymnasium.Wrapper):
+        if not isinstance(inner, _TRANSPARENT_WRAPPERS):
+            return env, None
+        if isinstance(inner, TimeLimit):
+            if inner.spec is None or inner.spec.max_episode_steps is None:
+                return env, None
+            steps = int(inner.spec.max_episode_steps)  # TimeLimit's spec carries its limit
+            limit = steps if limit is None else min(limit, steps)
+        inner = inner.env
+    return (inner, limit) if limit is not None else (env, None)
+
+
 def rollout(env: Any, arrays: dict[str, np.ndarray], seq: np.random.SeedSequence, deterministic: bool) -> Trajectory:
     """Run one episode of the policy in ``env`` (to its end or its time limit)."""
-    env_seed, noise_seed = (int(s) for s in seq.generate_state(2))
-    rng = np.random.default_rng(noise_seed)
+    return rollout_batch([env], arrays, [seq], deterministic)[0]
+
+
+def rollout_batch(envs: Sequence[Any], arrays: dict[str, np.ndarray], seqs: Sequence[np.random.SeedSequence],
+                  deterministic: bool) -> list[Trajectory]:
+    """Run ``len(seqs)`` episodes in lockstep, one per env, with one policy evaluation per step for all.
+
+    The policy's mean is computed for all ``len(seqs)`` rows at every step, finished
+    episodes included (their last state): a matrix product's rows depend on the
+    number of rows, so each episode's numbers depend only on its seed and on how
+    many episodes share its group -- never on which finish first.
+    """
+    n = len(seqs)
+    targets = [_fast_target(env) for env in envs[:n]]
+    space = envs[0].action_space
+    low, high, act_dtype = space.low, space.high, space.dtype
     std = np.exp(arrays["log_std"])
-    low, high = env.action_space.low, env.action_space.high
-    obs, info = env.reset(seed=env_seed)
-    observations, actions, rewards = [], [], []
-    terminated = truncated = False
-    while not (terminated or truncated):
-        obs = np.asarray(obs, dtype=np.float64).ravel()
-        action = numpy_mean_action(arrays, obs)
-        if not deterministic:
-            action = action + std * rng.standard_normal(action.shape)
-        observations.append(obs)
-        actions.append(action)
-        obs, reward, terminated, truncated, info = env.step(np.clip(action, low, high).astype(env.action_space.dtype))
-        rewards.append(float(reward))
-    return Trajectory(
-        obs=np.asarray(observations, dtype=np.float32), actions=np.asarray(actions, dtype=np.float32),
-        rewards=np.asarray(rewards, dtype=np.float64), last_obs=np.asarray(obs, dtype=np.float32).ravel(),
-        terminated=bool(terminated), success=_success(info), seed=env_seed,
-    )
+    limits = {limit for _, limit in targets}
+    horizon = limits.pop() if len(limits) == 1 and None not in limits else None
+    rngs, noise, seeds, obs_now = [], [], [], []
+    for (target, _), seq in zip(targets, seqs):
+        env_seed, noise_seed = (int(s) for s in seq.generate_state(2))
+        rngs.append(np.random.default_rng(noise_seed))
+        # One draw for the whole episode gives the numbers of one draw per step (NumPy fills in order).
+        noise.append(None if deterministic or horizon is None else rngs[-1].standard_normal((horizon, std.shape[0])))
+        obs, _ = target.reset(seed=env_seed)
+        seeds.append(env_seed)
+        obs_now.append(np.asarray(obs, dtype=np.float64).ravel())
+    x = np.stack(obs_now)
+    observations: list[list[np.ndarray]] = [[] for _ in range(n)]
+    actions: list[list[np.ndarray]] = [[] for _ in range(n)]
+    rewards: list[list[float]] = [[] for _ in range(n)]
+    done, terminated, info_last = [False] * n, [False] * n, [{} for _ in range(n)]
+    t = 0
+    while not all(done):
+        mean = numpy_mean_action(arrays, x)
+        for k in range(n):
+            if done[k]:
+                continue
+            action = mean[k]
+            if not deterministic:
+                action = action + std * (noise[k][t] if noise[k] is not None else rngs[k].standard_normal(action.shape))
+            observations[k].append(x[k].copy())
+            actions[k].append(action)
+            target, limit = targets[k]
+            obs, reward, term, trunc, info = target.step(np.clip(action, low, high).astype(act_dtype))
+            rewards[k].append(float(reward))
+            x[k] = np.asarray(obs, dtype=np.float64).ravel()
+            if term or trunc or (limit is not None and t + 1 >= limit):
+                done[k], terminated[k], info_last[k] = True, bool(term), info
+        t += 1
+    return [Trajectory(
+        obs=np.asarray(observations[k], dtype=np.float32), actions=np.asarray(actions[k], dtype=np.float32),
+        rewards=np.asarray(rewards[k], dtype=np.float64), last_obs=x[k].astype(np.float32),
+        terminated=terminated[k], success=_success(info_last[k]), seed=seeds[k],
+    ) for k in range(n)]
 
 
-# One env per worker process, built on first use and kept (building a hand scene
+# The envs of each worker process, built on first use and kept (building a hand scene
 # costs about as much as a few episodes). Keyed by the spec so one worker can serve
 # several specs (the evaluation of an ablation, for instance).
-_WORKER_ENVS: dict[str, Any] = {}
+_WORKER_ENVS: dict[str, list[Any]] = {}
+
+
+def worker_envs(spec: EnvSpec, count: int) -> list[Any]:
+    """``count`` envs of ``spec`` in this process (built once, kept for the next calls)."""
+    envs = _WORKER_ENVS.setdefault(repr(spec), [])
+    while len(envs) < count:
+        envs.append(spec.make())
+    return envs[:count]
+
+
+def groups(n: int, size: int) -> list[range]:
+    """``range(n)`` in consecutive groups of ``size`` (the last one shorter): the episodes run in lockstep."""
+    return [range(a, min(a + size, n)) for a in range(0, n, size)]
 
 
 def rollout_chunk(spec: EnvSpec, arrays: dict[str, np.ndarray], seed: int, stream: int, iteration: int,
-                  indices: Sequence[int], deterministic: bool) -> list[Trajectory]:
-    """Worker entry point: the trajectories ``indices`` of one iteration."""
-    key = repr(spec)
-    if key not in _WORKER_ENVS:
-        _WORKER_ENVS[key] = spec.make()
-    env = _WORKER_ENVS[key]
-    return [rollout(env, arrays, trajectory_seed(seed, stream, iteration, i), deterministic) for i in indices]
+                  indices: Sequence[int], deterministic: bool, envs_per_worker: int = 1) -> list[Trajectory]:
+    """Worker entry point: the trajectories ``indices`` of one iteration, ``envs_per_worker`` at a time.
+
+    ``indices`` must be whole groups of :func:`groups` (as :meth:`LocalSampler.sample` cuts them) for the
+    numbers to be those of any other split.
+    """
+    envs = worker_envs(spec, min(envs_per_worker, max(len(indices), 1)))
+    out: list[Trajectory] = []
+    for start in range(0, len(indices), envs_per_worker):
+        chunk = indices[start:start + envs_per_worker]
+        out += rollout_batch(envs, arrays, [trajectory_seed(seed, stream, iteration, i) for i in chunk],
+                             deterministic)
+    return out
 
 
-def split(n: int, parts: int) -> list[range]:
-    """``range(n)`` cut into ``parts`` contiguous, nearly equal chunks (empty ones dropped)."""
-    bounds = np.linspace(0, n, parts + 1).round().astype(int)
-    return [range(a, b) for a, b in itertools.pairwise(bounds) if b > a]
+def split(n: int, parts: int, group: int = 1) -> list[range]:
+    """``range(n)`` cut into ``parts`` contiguous, nearly equal chunks of whole groups (empty ones dropped)."""
+    whole = groups(n, group)
+    bounds = np.linspace(0, len(whole), parts + 1).round().astype(int)
+    return [range(whole[a].start, whole[b - 1].stop) for a, b in itertools.pairwise(bounds) if b > a]
 
 
 class Sampler(Protocol):
@@ -137,8 +222,9 @@ class Sampler(Protocol):
     workers: int
 
     def sample(self, arrays: dict[str, np.ndarray], n: int, seed: int, iteration: int,
-               stream: int = TRAIN_STREAM, deterministic: bool = False) -> list[Trajectory]:
-        """``n`` trajectories, in index order."""
+               stream: int = TRAIN_STREAM, deterministic: bool = False,
+               while_waiting: Callable[[], object] | None = None) -> list[Trajectory]:
+        """``n`` trajectories, in index order; ``while_waiting`` runs here while the workers sample."""
         ...
 
     def close(self) -> None:
@@ -147,24 +233,40 @@ class Sampler(Protocol):
 
 
 class LocalSampler:
-    """Rollouts in ``workers`` spawned processes (1: in this process, no pool)."""
+    """Rollouts in ``workers`` spawned processes (1: in this process, no pool), ``envs_per_worker`` envs each."""
 
-    def __init__(self, spec: EnvSpec, workers: int | None = None) -> None:
+    def __init__(self, spec: EnvSpec, workers: int | None = None, envs_per_worker: int = 1) -> None:
         self.spec = spec
         self.workers = workers or os.cpu_count() or 1
+        self.envs_per_worker = int(envs_per_worker)
+        if self.envs_per_worker < 1:
+            raise UserError(f"envs_per_worker must be >= 1, got {envs_per_worker!r}")
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
         if self.workers > 1:
             self._pool = concurrent.futures.ProcessPoolExecutor(
                 self.workers, mp_context=multiprocessing.get_context("spawn"))
 
     def sample(self, arrays: dict[str, np.ndarray], n: int, seed: int, iteration: int,
-               stream: int = TRAIN_STREAM, deterministic: bool = False) -> list[Trajectory]:
-        """``n`` trajectories, in index order."""
+               stream: int = TRAIN_STREAM, deterministic: bool = False,
+               while_waiting: Callable[[], object] | None = None) -> list[Trajectory]:
+        """``n`` trajectories, in index order; ``while_waiting`` runs here while the workers sample."""
         if self._pool is None:
-            return rollout_chunk(self.spec, arrays, seed, stream, iteration, range(n), deterministic)
+            if while_waiting is not None:
+                while_waiting()
+            return rollout_chunk(self.spec, arrays, seed, stream, iteration, range(n), deterministic,
+                                 self.envs_per_worker)
         futures = [self._pool.submit(rollout_chunk, self.spec, arrays, seed, stream, iteration, chunk,
-                                     deterministic) for chunk in split(n, self.workers)]
+                                     deterministic, self.envs_per_worker)
+                   for chunk in split(n, self.workers, self.envs_per_worker)]
+        if while_waiting is not None:
+            while_waiting()
         return [traj for f in futures for traj in f.result()]
+
+    def run_on_workers(self, fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]]) -> list[Any]:
+        """``fn(*args)`` for each of ``calls`` in the worker processes (here with one worker); results in order."""
+        if self._pool is None:
+            return [fn(*args) for args in calls]
+        return [f.result() for f in [self._pool.submit(fn, *args) for args in calls]]
 
     def close(self) -> None:
         """Shut the pool down."""
@@ -176,7 +278,8 @@ class LocalSampler:
 class RaySampler:
     """The same worker code as Ray tasks: local (``address=None``) or on a cluster (``ray://`` / ``host:port``)."""
 
-    def __init__(self, spec: EnvSpec, workers: int | None = None, address: str | None = None) -> None:
+    def __init__(self, spec: EnvSpec, workers: int | None = None, address: str | None = None,
+                 envs_per_worker: int = 1) -> None:
         import ray
 
         self._ray = ray
@@ -188,14 +291,19 @@ class RaySampler:
                 ray.init(num_cpus=workers or os.cpu_count() or 1, log_to_driver=False, include_dashboard=False)
         self.spec = spec
         self.workers = workers or int(ray.cluster_resources().get("CPU", 1))
+        self.envs_per_worker = int(envs_per_worker)
         self._remote = ray.remote(num_cpus=1)(rollout_chunk)
 
     def sample(self, arrays: dict[str, np.ndarray], n: int, seed: int, iteration: int,
-               stream: int = TRAIN_STREAM, deterministic: bool = False) -> list[Trajectory]:
-        """``n`` trajectories, in index order."""
+               stream: int = TRAIN_STREAM, deterministic: bool = False,
+               while_waiting: Callable[[], object] | None = None) -> list[Trajectory]:
+        """``n`` trajectories, in index order; ``while_waiting`` runs here while the tasks sample."""
         arrays_ref = self._ray.put(arrays)
-        refs = [self._remote.remote(self.spec, arrays_ref, seed, stream, iteration, chunk, deterministic)
-                for chunk in split(n, self.workers)]
+        refs = [self._remote.remote(self.spec, arrays_ref, seed, stream, iteration, chunk, deterministic,
+                                    self.envs_per_worker)
+                for chunk in split(n, self.workers, self.envs_per_worker)]
+        if while_waiting is not None:
+            while_waiting()
         return [traj for chunk in self._ray.get(refs) for traj in chunk]
 
     def close(self) -> None:
@@ -205,10 +313,10 @@ class RaySampler:
 
 
 def make_sampler(spec: EnvSpec, backend: str = "local", workers: int | None = None,
-                 address: str | None = None) -> Sampler:
+                 address: str | None = None, envs_per_worker: int = 1) -> Sampler:
     """A sampler by name: ``local`` (process pool) or ``ray``."""
     if backend == "local":
-        return LocalSampler(spec, workers)
+        return LocalSampler(spec, workers, envs_per_worker)
     if backend == "ray":
-        return RaySampler(spec, workers, address)
+        return RaySampler(spec, workers, address, envs_per_worker)
     raise UserError(f"unknown backend {backend!r}: choose local or ray")
