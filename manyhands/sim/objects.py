@@ -13,6 +13,12 @@ unions of primitives (cylinders, boxes, capsules) and convex hulls (the rounded
 box of the potted meat can, the bottle's body), so collisions are cheap: an
 upright object rests on the table on 4 contacts.
 
+:data:`NOVEL_OBJECTS` are shapes no policy trains on, for evaluating transfer to
+unseen objects (the paper's novel-object group): a box and a cylinder of other
+proportions, a sphere, a bottle with a neck and a hexagonal frustum mesh. They
+are not YCB objects (``ycb_id`` is empty); their sizes and masses are those of
+everyday objects of the shape (docs/sim2real/training.md).
+
 Collision filtering (``contype`` / ``conaffinity``): objects, table and door use
 the MuJoCo default 1 / 1, so they collide with each other and with every hand
 (the customized hand uses 2 / 1). The door latch uses a bit of its own
@@ -73,6 +79,36 @@ OBJECTS: dict[str, ObjectInfo] = {
 }
 RELOCATE_OBJECTS: tuple[str, ...] = ("tomato_soup_can", "potted_meat_can", "mustard_bottle")
 
+# Evaluation-only objects for Relocate (never in RELOCATE_OBJECTS, so no training run picks them).
+OBJECTS.update(
+    (o.name, o)
+    for o in (
+        ObjectInfo(
+            "novel_box", "", (0.055, 0.085, 0.130), 0.220,
+            (0.90, 0.45, 0.10, 1.0), "box, 55 x 85 x 130 mm (a tea box)",
+        ),
+        ObjectInfo(
+            "novel_sphere", "", (0.070, 0.070, 0.070), 0.150,
+            (0.95, 0.55, 0.05, 1.0), "sphere, 70 mm diameter (an orange)",
+        ),
+        ObjectInfo(
+            "novel_bottle", "", (0.065, 0.065, 0.200), 0.300,
+            (0.30, 0.70, 0.90, 1.0), "bottle: cylinder 65 x 130 mm, conical shoulder, neck and cap; 200 mm tall",
+        ),
+        ObjectInfo(
+            "novel_cylinder", "", (0.050, 0.050, 0.160), 0.250,
+            (0.55, 0.25, 0.65, 1.0), "cylinder, 50 mm diameter x 160 mm (slimmer and taller than the soup can)",
+        ),
+        ObjectInfo(
+            "novel_hex_frustum", "", (0.080, 0.040 * math.sqrt(3.0), 0.090), 0.200,
+            (0.40, 0.75, 0.30, 1.0), "convex mesh: hexagonal frustum, 80 mm across corners below, 56 mm on top, 90 mm",
+        ),
+    )
+)
+NOVEL_OBJECTS: tuple[str, ...] = (
+    "novel_box", "novel_sphere", "novel_bottle", "novel_cylinder", "novel_hex_frustum",
+)
+
 # Mug geometry (m); the handle sticks out along the mug's +x axis.
 MUG_RADIUS = 0.040
 MUG_HEIGHT = 0.081
@@ -109,6 +145,8 @@ class _Piece:
         if self.type == _GEOM.mjGEOM_CAPSULE:
             r, h = self.size[0], self.size[1]
             return 2.0 * math.pi * r * r * h + 4.0 / 3.0 * math.pi * r**3
+        if self.type == _GEOM.mjGEOM_SPHERE:
+            return 4.0 / 3.0 * math.pi * self.size[0] ** 3
         raise UserError(f"no volume formula for geom type {self.type}")
 
 
@@ -191,11 +229,65 @@ def _mug() -> list[_Piece]:
     return pieces
 
 
+# -- novel objects (evaluation only)
+def _novel_box() -> list[_Piece]:
+    sx, sy, sz = OBJECTS["novel_box"].size
+    return [_Piece(_GEOM.mjGEOM_BOX, (0.5 * sx, 0.5 * sy, 0.5 * sz))]
+
+
+def _novel_sphere() -> list[_Piece]:
+    return [_Piece(_GEOM.mjGEOM_SPHERE, (0.5 * OBJECTS["novel_sphere"].size[0],))]
+
+
+def _polygon(r: float, n: int) -> np.ndarray:
+    """Outline (n, 2) of a regular n-gon of circumradius r, a vertex on +x."""
+    a = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    return np.c_[r * np.cos(a), r * np.sin(a)]
+
+
+def _frustum(r0: float, r1: float, z0: float, z1: float, n: int) -> _Piece:
+    """Convex hull of an n-gon of circumradius r0 at z0 and one of r1 at z1, with its exact volume."""
+    vertices = np.vstack([np.c_[_polygon(r0, n), np.full(n, z0)], np.c_[_polygon(r1, n), np.full(n, z1)]])
+    area0, area1 = (0.5 * n * r * r * math.sin(2.0 * math.pi / n) for r in (r0, r1))
+    volume = (z1 - z0) / 3.0 * (area0 + area1 + math.sqrt(area0 * area1))
+    return _Piece(_GEOM.mjGEOM_MESH, vertices=vertices, hull_volume=volume)
+
+
+def _novel_bottle() -> list[_Piece]:
+    sx, _, sz = OBJECTS["novel_bottle"].size
+    r, bottom = 0.5 * sx, -0.5 * sz
+    body_h, shoulder_h, neck_h, neck_r, cap_r = 0.130, 0.035, 0.020, 0.013, 0.015
+    cap_h = sz - body_h - shoulder_h - neck_h
+    z = bottom + body_h
+    return [
+        _Piece(_GEOM.mjGEOM_CYLINDER, (r, 0.5 * body_h), (0.0, 0.0, bottom + 0.5 * body_h)),
+        # The shoulder's 16-gon is inscribed in the body's circle, so the body alone sets the width.
+        _frustum(r * math.cos(math.pi / 16), neck_r, z, z + shoulder_h, 16),
+        _Piece(_GEOM.mjGEOM_CYLINDER, (neck_r, 0.5 * neck_h), (0.0, 0.0, z + shoulder_h + 0.5 * neck_h)),
+        _Piece(_GEOM.mjGEOM_CYLINDER, (cap_r, 0.5 * cap_h), (0.0, 0.0, 0.5 * sz - 0.5 * cap_h)),
+    ]
+
+
+def _novel_cylinder() -> list[_Piece]:
+    sx, _, sz = OBJECTS["novel_cylinder"].size
+    return [_Piece(_GEOM.mjGEOM_CYLINDER, (0.5 * sx, 0.5 * sz))]
+
+
+def _novel_hex_frustum() -> list[_Piece]:
+    sx, _, sz = OBJECTS["novel_hex_frustum"].size
+    return [_frustum(0.5 * sx, 0.35 * sx, -0.5 * sz, 0.5 * sz, 6)]
+
+
 _SHAPES = {
     "tomato_soup_can": _tomato_soup_can,
     "potted_meat_can": _potted_meat_can,
     "mustard_bottle": _mustard_bottle,
     "mug": _mug,
+    "novel_box": _novel_box,
+    "novel_sphere": _novel_sphere,
+    "novel_bottle": _novel_bottle,
+    "novel_cylinder": _novel_cylinder,
+    "novel_hex_frustum": _novel_hex_frustum,
 }
 
 

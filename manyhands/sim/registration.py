@@ -12,6 +12,8 @@ from gymnasium.envs.registration import load_env_creator, register, registry
 from manyhands.errors import UnknownNameError, UserError
 
 RELOCATE_OBJECT_CHOICES = ("tomato_soup_can", "potted_meat_can", "mustard_bottle")
+# Evaluation-only Relocate objects (manyhands.sim.objects.NOVEL_OBJECTS): never trained on.
+NOVEL_OBJECT_CHOICES = ("novel_box", "novel_sphere", "novel_bottle", "novel_cylinder", "novel_hex_frustum")
 
 
 @dataclass(frozen=True)
@@ -33,7 +35,7 @@ ENVS: tuple[EnvEntry, ...] = (
         "manyhands/Relocate-v0", "manyhands.sim.tasks.relocate:RelocateEnv", 250,
         "carry a YCB object to a target 0.25 m above the table",
         {
-            "object": ("tomato_soup_can", RELOCATE_OBJECT_CHOICES),
+            "object": ("tomato_soup_can", RELOCATE_OBJECT_CHOICES + NOVEL_OBJECT_CHOICES),
             "hand": _HAND,
             "ycb_root": (None, "a directory in the official YCB layout: real meshes instead of primitives"),
             "object_yaw_range": (0.0, "half-width of the random start yaw (rad)"),
@@ -58,13 +60,16 @@ COMMON_KWARGS: dict[str, object] = {
     "render_width": 480,
     "render_height": 480,
     "render_camera": "operator | side | top",
-    "object_friction_scale": "1.0 or (low, high)",
-    "object_density_scale": "1.0 or (low, high)",
-    "finger_kp_scale": "1.0 or (low, high)",
-    "finger_kd_scale": "1.0 or (low, high)",
-    "object_pos_noise": 0.0,
-    "object_rot_noise": 0.0,
-    "fixed_object_pose": False,
+    # Dynamics randomization drawn per reset; a DomainRandomization config
+    # (manyhands.sim.randomization, `--dr real`) sets these and adds object size,
+    # joint damping / armature, action latency and control-rate jitter through a wrapper.
+    "object_friction_scale": "1.0 or (low, high): object friction x this, drawn per reset",
+    "object_density_scale": "1.0 or (low, high): object mass and inertia x this, drawn per reset",
+    "finger_kp_scale": "1.0 or (low, high): finger PD stiffness x this, drawn per reset",
+    "finger_kd_scale": "1.0 or (low, high): finger PD damping x this, drawn per reset",
+    "object_pos_noise": "0.0: std (m) of Gaussian noise on the observed object position",
+    "object_rot_noise": "0.0: std (rad) of the observed object orientation's random-rotation noise",
+    "fixed_object_pose": "False: observe the (noisy) object pose of the reset all episode (the real robot's ICP once)",
     "teleop_filter_hz": 5.0,
     "hand_sensors": False,
 }

@@ -13,7 +13,7 @@ from manyhands.errors import UserError
 from manyhands.geometry import quat_mul
 from manyhands.robots.base import RobotHand
 from manyhands.sim.env import ManyHandsEnv
-from manyhands.sim.objects import OBJECTS, RELOCATE_OBJECTS, add_free_object, add_marker
+from manyhands.sim.objects import NOVEL_OBJECTS, OBJECTS, RELOCATE_OBJECTS, add_free_object, add_marker
 from manyhands.sim.scene import yaw_quat
 from manyhands.sim.ycb import add_ycb_mesh_geoms
 
@@ -102,7 +102,7 @@ class RelocateEnv(ManyHandsEnv):
     ## Arguments
     | argument | default | meaning |
     |---|---|---|
-    | object | "tomato_soup_can" | "tomato_soup_can", "potted_meat_can" or "mustard_bottle" |
+    | object | "tomato_soup_can" | "tomato_soup_can", "potted_meat_can" or "mustard_bottle"; for evaluation only, a novel object (``NOVEL_OBJECTS``: "novel_box", "novel_sphere", "novel_bottle", "novel_cylinder", "novel_hex_frustum") |
     | ycb_root | None | a directory in the official YCB layout: use the real mesh instead of primitives |
     | object_yaw_range | 0.0 | half-width of the object's random start yaw (rad) |
     | others | | shared, see :class:`~manyhands.sim.env.ManyHandsEnv` |
@@ -127,8 +127,10 @@ class RelocateEnv(ManyHandsEnv):
         object_yaw_range: float = 0.0,
         **kwargs,
     ) -> None:
-        if object not in RELOCATE_OBJECTS:
-            raise UserError(f"object must be one of {', '.join(RELOCATE_OBJECTS)}, got {object!r}")
+        if object not in RELOCATE_OBJECTS + NOVEL_OBJECTS:
+            raise UserError(f"object must be one of {', '.join(RELOCATE_OBJECTS + NOVEL_OBJECTS)}, got {object!r}")
+        if ycb_root is not None and object in NOVEL_OBJECTS:
+            raise UserError(f"object {object!r} is not a YCB object: it has no mesh under ycb_root")
         self.object_name = object
         self.ycb_root = None if ycb_root is None else Path(ycb_root)
         self.object_yaw_range = float(object_yaw_range)

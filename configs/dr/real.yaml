@@ -1,0 +1,1 @@
+../../manyhands/sim/dr/real.yaml
