@@ -146,3 +146,89 @@ def test_codec_arrays_are_read_only_and_only_task_envs_have_one(allegro):
         codec.finger_mid[0] = 1.0  # shared by the env and every translation: no silent edits
     with pytest.raises(UserError, match="action_codec"):
         ActionCodec.from_env(gym.make("CartPole-v1"))
+
+
+# ------------------------------------------------------------ the flying wrist as a rotation
+
+
+def _palm_rot(raw, root_targets: np.ndarray) -> np.ndarray:
+    """World rotation of the root body with the root joints at ``root_targets`` (MuJoCo's own kinematics)."""
+    import mujoco
+
+    data = mujoco.MjData(raw.model)
+    data.qpos[[raw.model.joint(n).qposadr[0] for n in raw.hand.root_joints]] = root_targets
+    mujoco.mj_kinematics(raw.model, data)
+    return data.xmat[raw.model.body(raw.hand.root_body).id].reshape(3, 3).copy(), data.site_xpos[raw.palm_site_id].copy()
+
+
+@pytest.mark.parametrize("make", [lambda: _env("allegro").unwrapped, lambda: TurnedRelocate("allegro", **OBJECT)],
+                         ids=["flying", "turned"])
+def test_flying_wrist_turns_past_pi_without_a_wrap_or_a_clip(make):
+    """A constant twist about world x for more than half a turn: the hinge angle goes on past pi, continuously,
+    and the wrist's rotation is exactly the integrated rotation vector (the Jacobian is not used)."""
+    from manyhands.sim.flying_root import rotvec_matrix
+
+    raw = make()
+    raw.reset(seed=0)
+    codec = raw.action_codec
+    assert codec.flying is not None
+    root, _ = _root_and_fingers(raw)
+    ctrl = raw.data.ctrl[root].copy()
+    rot0, palm0 = _palm_rot(raw, ctrl)
+    action = np.zeros(codec.n_actions)
+    action[3] = 1.0
+    steps = int(np.ceil(1.3 * np.pi / codec.twist_step[3]))  # 1.3 half turns
+    angles = []
+    for _ in range(steps):
+        ctrl = codec.decode_root(action, ctrl, np.full((6, 6), np.nan))  # jac unused: NaN would show
+        angles.append(ctrl[3:].copy())
+    angles = np.array(angles)
+    assert np.abs(np.diff(angles, axis=0)).max() < 2 * codec.twist_step[3]  # no jump of a turn
+    turned = steps * codec.twist_step[3]
+    assert turned > 1.2 * np.pi
+    rot, palm = _palm_rot(raw, ctrl)
+    np.testing.assert_allclose(rot, np.array(rotvec_matrix(turned, 0.0, 0.0)).reshape(3, 3) @ rot0, atol=1e-9)
+    np.testing.assert_allclose(palm, palm0, atol=1e-9)  # a pure rotation turns the wrist about the palm
+
+
+def test_flying_wrist_steps_through_gimbal_lock():
+    """Pitch through +-pi/2, where the Euler hinges' Jacobian is singular: each step lands on its exact rotation,
+    and twist_to gives back the twist that did it."""
+    from manyhands.sim.flying_root import rotvec_matrix
+
+    raw = _env("allegro").unwrapped
+    codec = raw.action_codec
+    ctrl = np.array([0.0, 0.0, 0.0, 0.3, 1.5, -0.2])  # 4 degrees short of the lock
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        twist = np.r_[rng.uniform(-0.5, 0.5, 3), 0.0, 0.9, 0.0] * codec.twist_scale  # mostly pitching
+        rot0, palm0 = _palm_rot(raw, ctrl)
+        new = codec.decode_root(codec.twist_action(twist), ctrl, np.eye(6))
+        rot1, palm1 = _palm_rot(raw, new)
+        step = twist * codec.control_dt
+        np.testing.assert_allclose(rot1, np.array(rotvec_matrix(*step[3:])).reshape(3, 3) @ rot0, atol=1e-9)
+        np.testing.assert_allclose(palm1 - palm0, step[:3], atol=1e-9)
+        np.testing.assert_allclose(codec.twist_to(ctrl, new, np.eye(6)), twist, atol=1e-7)
+        ctrl = new
+    assert ctrl[4] < 1.45 or abs(ctrl[3]) > 1.0  # it went over the lock (b turned back, or a and c swung round)
+
+
+def test_nearest_euler_picks_the_branch_and_turn_next_to_the_reference():
+    from manyhands.sim.flying_root import euler_xyz_matrix, nearest_euler_xyz
+
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        e = rng.uniform(-4.0, 4.0, 3)
+        m = euler_xyz_matrix(*e)
+        np.testing.assert_allclose(nearest_euler_xyz(m, e + rng.normal(0, 0.05, 3)), e, atol=1e-9)
+        # The other branch (a + pi, pi - b, c + pi) is the same rotation: taken when it is the nearer one.
+        other = e + [np.pi, np.pi - 2 * e[1], np.pi]
+        np.testing.assert_allclose(euler_xyz_matrix(*other), m, atol=1e-12)
+        np.testing.assert_allclose(nearest_euler_xyz(m, other + 0.01), other, atol=1e-9)
+
+
+def test_flip_mug_turns_the_wrist_faster_than_the_other_tasks():
+    flip = gym.make("manyhands/FlipMug-v0", hand="allegro", disable_env_checker=True).unwrapped
+    relocate = _env("allegro").unwrapped
+    assert flip.action_codec.twist_scale[3] == flip.palm_angular_speed == 6.0
+    assert relocate.action_codec.twist_scale[3] == 1.57

@@ -152,3 +152,56 @@ def _middle_tip(shape: HandShape) -> np.ndarray:
 
     keypoints = human_flat_keypoints(shape)
     return keypoints["middle_tip"] - keypoints["palm"]
+
+
+# ------------------------------------------------------------------ contact preservation
+
+
+def test_fingertip_contacts_give_the_touched_surface_point() -> None:
+    from manyhands.retarget.contacts import fingertip_contacts
+
+    spec = mujoco.MjSpec()
+    tip = spec.worldbody.add_body(name="tip")
+    tip.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.01, 0, 0])
+    obj = spec.worldbody.add_body(name="object")
+    obj.add_freejoint()
+    obj.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.02, 0, 0])
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    tips = {"index_tip": np.array([0]), "thumb_tip": np.array([], dtype=int)}
+    for gap, touching in ((0.001, True), (0.01, False), (-0.003, True)):
+        data.qpos[0] = 0.03 + gap  # the object's centre on x; its surface at 0.01 + gap from the tip's
+        mujoco.mj_kinematics(model, data)
+        model.geom_margin[1] = 0.05  # as hand_object_distance's pass leaves the contacts: pairs farther out too
+        mujoco.mj_collision(model, data)
+        points = fingertip_contacts(data, tips, np.array([1]))
+        assert np.isnan(points[1]).all()  # a fingertip with no geoms never touches
+        if touching:
+            np.testing.assert_allclose(points[0], [0.01 + gap, 0.0, 0.0], atol=1e-6)  # on the object's surface
+        else:
+            assert np.isnan(points[0]).all()
+
+
+def test_contact_term_pulls_the_fingertip_onto_the_touched_point() -> None:
+    source = _customized_source()
+    hand = _hand("allegro")
+    free = retarget_trajectory(source, hand)
+    tips = _world_sites("allegro", free.q, ("ff_tip",))[:, 0]
+    n = source.n_frames
+    touched = tips + np.array([0.0, 0.0, -0.02])  # 2 cm below where the keypoints put the index tip
+    track = _ball_track(touched[n // 2], n, -0.001)
+    points = np.full((n, 2, 3), np.nan)
+    on = np.arange(n) >= n // 2  # the operator touched from mid-way on
+    points[on, 1] = touched[on]
+    track = ObjectTrack(track.bodies, track.geoms, track.body_pos, track.body_rot, track.hand_distance,
+                        ("thumb_tip", "index_tip"), points)
+    config = RetargetConfig(hand="allegro", clearance=0.0, contact_weight=20.0)
+    kept = retarget_trajectory(source, hand, config, objects=track)
+    assert kept.info["contact_frames"] == on.sum()
+    after = np.linalg.norm(_world_sites("allegro", kept.q, ("ff_tip",))[:, 0] - touched, axis=1)
+    before = np.linalg.norm(tips - touched, axis=1)
+    assert np.all(after[on] < 0.5 * before[on])  # on contact frames the tip goes to the touched point
+    np.testing.assert_allclose(kept.q[~on], free.q[~on], atol=1e-9)  # off contact: the keypoints alone
+    off = retarget_trajectory(source, hand, RetargetConfig(hand="allegro", clearance=0.0), objects=track)
+    assert "contact_frames" not in off.info  # weight 0 (the default): no term
+    np.testing.assert_allclose(off.q, free.q, atol=1e-9)

@@ -24,6 +24,7 @@ from manyhands.retarget import (
 )
 from manyhands.retarget.config import (
     ClearanceConfig,
+    ContactConfig,
     KeypointWeights,
     OnlineConfig,
     PinchConfig,
@@ -130,6 +131,36 @@ def test_gradient_matches_finite_differences_of_the_objective() -> None:
     # The objective's value really contains alpha ||q - q_prev||^2 (coupled joints included).
     dq = kin.full(x) - kin.full(x_prev)
     assert problem.cost(x, targets, x_prev) - problem.cost(x, targets) == pytest.approx(0.05 * dq @ dq)
+
+
+def test_gradient_with_the_contact_term_matches_finite_differences() -> None:
+    """The contact rows are rows of the one objective: with them weighted, gradient = finite differences."""
+    from manyhands.retarget.clearance import ObjectTrack
+
+    hand = _hand("allegro")
+    config = RetargetConfig.for_hand(hand, contact=ContactConfig(weight=3.0))
+    track = ObjectTrack((), (), np.zeros((1, 0, 3)), np.zeros((1, 0, 3, 3)), np.zeros(1),
+                        ("thumb_tip", "index_tip", "little_tip"), np.zeros((1, 3, 3)))
+    problem = position_problem(hand, config, track)
+    landmarks = [lm for _, lm in config.keypoints]
+    k = len(landmarks)
+    # One row per fingertip the hand has (the Allegro has no little finger), on that tip's keypoint.
+    assert list(problem.task[k:]) == [landmarks.index("thumb_tip"), landmarks.index("index_tip")]
+    rng = np.random.default_rng(7)
+    kin = problem.kin
+    x = kin.clip(rng.uniform(kin.lower, kin.upper))
+    targets = problem.local_positions(kin.clip(rng.uniform(kin.lower, kin.upper)))
+    contact = targets[problem.task[k:]] + rng.normal(0, 0.02, (2, 3))  # touched points off the keypoint targets
+    rows = np.concatenate([targets, contact])
+    weights = np.r_[problem.weights[:k], 3.0, 0.0]  # the thumb touching, the index not
+    grad = problem.gradient(x, rows, x, weights)
+    eps = 1e-6
+    fd = np.array([(problem.cost(x + eps * e, rows, x, weights) - problem.cost(x - eps * e, rows, x, weights))
+                   / (2 * eps) for e in np.eye(kin.n_free)])
+    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-9)
+    thumb = problem.local_positions(x)[landmarks.index("thumb_tip")]
+    assert problem.cost(x, rows, None, weights) - problem.cost(x, rows, None, problem.weights) == (
+        pytest.approx(3.0 * np.sum((thumb - contact[0]) ** 2)))  # the default weights: contact rows at 0
 
 
 # -------------------------------------------------------- offline retargeting

@@ -28,7 +28,11 @@ def test_envs_list(capsys):
     assert main(["envs", "list", "--json", "--all"]) == 0
     data = json.loads(capsys.readouterr().out)
     relocate = next(e for e in data["envs"] if e["id"] == "manyhands/Relocate-v0")
-    assert relocate["kwargs"]["object"]["values"] == ["tomato_soup_can", "potted_meat_can", "mustard_bottle"]
+    # The paper's three training objects, then the novel (evaluation-only) ones of the sim2real work.
+    from manyhands.sim.objects import NOVEL_OBJECTS
+
+    assert relocate["kwargs"]["object"]["values"] == ["tomato_soup_can", "potted_meat_can", "mustard_bottle",
+                                                      *NOVEL_OBJECTS]
     assert "object_density_scale" in data["common_kwargs"]
 
 

@@ -10,6 +10,7 @@ import pytest
 
 from manyhands.geometry import axis_angle_quat
 from manyhands.sim.tasks import FlipMugEnv, OpenDoorEnv, RelocateEnv, flip_mug, open_door, relocate
+from manyhands.sim.tasks.flip_mug import SETTLE_TIME
 
 
 def test_relocate_terms_point_the_right_way():
@@ -38,11 +39,13 @@ def test_door_terms_point_the_right_way():
     assert open_door.open_term(True, 1.0) > open_door.open_term(True, 0.2) > 0.0
 
 
-def _info_after(env, edit) -> dict:
+def _info_after(env, edit, steps: int = 1) -> dict:
     env.reset(seed=0)
     edit(env)
     mujoco.mj_forward(env.model, env.data)
-    return env.step(np.zeros(env.action_space.shape, dtype=np.float32))[4]
+    for _ in range(steps):
+        info = env.step(np.zeros(env.action_space.shape, dtype=np.float32))[4]
+    return info
 
 
 def test_relocate_success_and_stages():
@@ -83,6 +86,17 @@ def test_flip_success_is_within_five_degrees_of_upright():
 
     info = _info_after(env, stand(math.radians(3.0)))
     assert info["success"] and info["stage1"] and info["stage2"] and info["reward_success"] > 0
+    # With a settle_time success waits for the mug to be at rest: not on the first step, after a few.
+    settling = FlipMugEnv("customized", settle_time=SETTLE_TIME)
+    settle = round(SETTLE_TIME / env.control_dt) + 5  # the placed mug rocks for a few steps first
+    assert not _info_after(settling, stand(math.radians(3.0)))["success"]
+    assert _info_after(settling, stand(math.radians(3.0)), settle)["success"]
+    # A mug upright but moving (spinning about its axis) is not a success then.
+    def spinning(e):
+        stand(math.radians(3.0))(e)
+        e.data.qvel[e._obj_dof + 5] = 10.0
+    assert not _info_after(settling, spinning, settle)["success"]
+    assert _info_after(env, spinning, settle)["success"]  # without: the angle alone
     info = _info_after(env, stand(math.radians(8.0)))
     assert not info["success"] and info["stage1"]
     info = _info_after(env, lambda e: None)

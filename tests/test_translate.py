@@ -334,3 +334,34 @@ def main_err(argv, capsys) -> str:
     err = capsys.readouterr().err
     assert err.count("\n") == 1
     return err
+
+
+def test_operator_records_until_enough_successes_and_says_when_the_cap_stops_it(tmp_path, capsys, monkeypatch):
+    """``manyhands operator --successes N``: the demos a translation needs in one command, with a cap."""
+    from manyhands.cli.main import main
+    from manyhands.cli.teleop import episode_budget
+    from manyhands.errors import UserError
+
+    assert episode_budget(10, None, None) == (10, None)
+    assert episode_budget(10, 50, None) == (150, 50)  # the default cap: 3 N episodes
+    assert episode_budget(10, 5, 5) == (5, 5)
+    for bad in ((10, 0, None), (10, 5, 4), (10, None, 3)):
+        with pytest.raises(UserError):
+            episode_budget(*bad)
+    base = ["operator", "--task", "door", "--no-noise", "--seed", "0", "--json"]
+    assert main([*base, "--successes", "2", "--out", str(tmp_path / "a")]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["successes"] == summary["episodes"] == 2 and summary["successes_wanted"] == 2
+    assert summary["episode_cap"] == 6
+    # An operator that never succeeds: it stops at the cap and fails (exit 2) with a line saying so.
+    import dataclasses
+
+    from manyhands.teleop.session import TeleopSession
+
+    original = TeleopSession.run_episode
+    monkeypatch.setattr(TeleopSession, "run_episode",
+                        lambda self, *a, **k: dataclasses.replace(original(self, *a, **k), success=False))
+    assert main([*base, "--successes", "1", "--max-episodes", "2", "--out", str(tmp_path / "c")]) == 2
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["episodes"] == 2
+    assert "only 0 of the 1 successful episodes" in captured.err and "--max-episodes" in captured.err

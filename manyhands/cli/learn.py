@@ -81,6 +81,8 @@ def _add_train_args(p: argparse.ArgumentParser, ablation: bool = False) -> None:
     p.add_argument("--hand", default="svh" if ablation else None, help="robot hand (manyhands envs)")
     p.add_argument("--env-kwargs", help="more gymnasium.make keyword arguments, as a JSON object")
     p.add_argument("--max-episode-steps", type=int, help="override the env's horizon")
+    p.add_argument("--dr", help="domain randomization: a shipped config (real) or a YAML file "
+                                "(docs/sim2real/training.md)")
     p.add_argument("--no-adroit-reward-fix", action="store_true", default=None,
                    help="keep gymnasium-robotics' Adroit v1 reward sign bug (see manyhands.learn.envs)")
     add_options(p, TrainConfig, exclude=_not_flags(ablation))
@@ -155,7 +157,8 @@ def _config_from_args(args: argparse.Namespace, seed: int | None):
         kwargs["object"] = args.object
     if args.hand:
         kwargs["hand"] = args.hand
-    spec = EnvSpec(args.env or DEFAULT_ENV_ID, kwargs, args.max_episode_steps, not args.no_adroit_reward_fix)
+    spec = EnvSpec(args.env or DEFAULT_ENV_ID, kwargs, args.max_episode_steps, not args.no_adroit_reward_fix,
+                   _dr_fields(args))
     algo = args.algo or DEFAULT_ALGO
     args_class = ARGS_CLASS[algo]
     algo_given = _algo_flags(args)
@@ -170,6 +173,15 @@ def _config_from_args(args: argparse.Namespace, seed: int | None):
                        algo_args=args_class(**algo_given), **values)
 
 
+def _dr_fields(args: argparse.Namespace) -> dict | None:
+    """The fields of the --dr config (None without --dr)."""
+    if getattr(args, "dr", None) is None:
+        return None
+    from manyhands.sim.randomization import load_dr
+
+    return load_dr(args.dr).to_dict()
+
+
 def _flag_values(config) -> dict:
     """What each train flag stands for in a TrainConfig (None where the config has no such value), by dest."""
     from manyhands.learn.options import option_values
@@ -177,7 +189,7 @@ def _flag_values(config) -> dict:
     env = config.env
     values = {"algo": config.algo, "env": env.env_id, "object": env.kwargs.get("object"),
               "hand": env.kwargs.get("hand"), "max_episode_steps": env.max_episode_steps,
-              "no_adroit_reward_fix": not env.fix_adroit_reward}
+              "no_adroit_reward_fix": not env.fix_adroit_reward, "dr": env.domain_randomization}
     values.update({k: v for k, v in option_values(config).items() if k not in (*_not_flags(), "bc", "algo_args")})
     values.update(option_values(config.bc, prefix="bc"))
     values.update({name: getattr(config.algo_args, name, None) for name in _algo_classes()[0][1]})
@@ -197,6 +209,8 @@ def _resume_config(args: argparse.Namespace):
         if given is None or flag in RESUMABLE:
             continue
         given = tuple(given) if isinstance(given, list) else given  # nargs="+" (--hidden)
+        if flag == "dr":  # a name or a file: compare what it holds
+            given = _dr_fields(args)
         same = given == value or (flag == "demos" and value is not None
                                   and Path(given).resolve() == Path(value).resolve())
         if not same:

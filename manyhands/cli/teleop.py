@@ -44,6 +44,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("operator", help="the scripted operator collects demos through the teleop pipeline")
     _task_args(p)
     p.add_argument("--episodes", type=int, default=10, help="episodes to record (at least 1)")
+    p.add_argument("--successes", type=int, metavar="N",
+                   help="instead of --episodes: record until N episodes succeed (at most --max-episodes)")
+    p.add_argument("--max-episodes", type=int, metavar="M",
+                   help="with --successes: give up after M episodes (default 3 N); exit status 2 if short")
     p.add_argument("--seed", type=int, default=0, help="operator shape and first scene seed")
     p.add_argument("--out", type=Path, required=True, help="folder for the episodes; episodes already there are kept")
     p.add_argument("--video", action="store_true", help="also write the operator view of the first episode")
@@ -132,8 +136,23 @@ def _episode_bar(k: int, n: int, seed: int, enabled: bool) -> Iterator[Callable[
         yield on_frame
 
 
+def episode_budget(episodes: int, successes: int | None, max_episodes: int | None) -> tuple[int, int | None]:
+    """The most episodes an operator run records and the successes it stops at (None: record them all)."""
+    if successes is None:
+        if max_episodes is not None:
+            raise UserError("--max-episodes goes with --successes")
+        _check_episodes(episodes)
+        return episodes, None
+    if successes < 1:
+        raise UserError(f"--successes must be at least 1, got {successes}")
+    cap = 3 * successes if max_episodes is None else max_episodes
+    if cap < successes:
+        raise UserError(f"--max-episodes ({cap}) must be at least --successes ({successes})")
+    return cap, successes
+
+
 def _operator(args: argparse.Namespace) -> int:
-    _check_episodes(args.episodes)
+    args.episode_cap, args.stop_at = episode_budget(args.episodes, args.successes, args.max_episodes)
     with removed_if_left_empty(args.out):
         return _record_operator(args)
 
@@ -159,12 +178,16 @@ def _record_operator(args: argparse.Namespace) -> int:
         run.add_file("video", video)
     start = time.perf_counter()
     session = _calibrated_session(args, operator, run, sink=sink, render=args.video)
-    for k in range(args.episodes):
-        with _episode_bar(k, args.episodes, args.seed + k, enabled=not args.json) as on_frame:
-            session.run_episode(seed=args.seed + k, on_frame=on_frame)
+    cap, stop_at = args.episode_cap, args.stop_at
+    successes = 0
+    for k in range(cap):
+        with _episode_bar(k, cap, args.seed + k, enabled=not args.json) as on_frame:
+            successes += bool(session.run_episode(seed=args.seed + k, on_frame=on_frame).success)
         if k == 0 and sink is not None:
             sink.close()
             session.sink = None
+        if stop_at is not None and successes >= stop_at:
+            break
     wall = time.perf_counter() - start
     session.close()
     summary = summarize(args.out, run=run.run_id)
@@ -179,6 +202,9 @@ def _record_operator(args: argparse.Namespace) -> int:
         "files": dict(run.files),
     })
     summary["episodes_before"] = before  # in the folder when the run began: kept, not counted here
+    summary["successes_wanted"] = stop_at
+    summary["episode_cap"] = cap if stop_at is not None else None
+    short = stop_at is not None and successes < stop_at
     summary.pop("per_episode")
     text = json.dumps(summary, indent=2)
     summary_path = run.write_file("summary", "summary.json", lambda tmp: tmp.write_text(text))
@@ -192,6 +218,10 @@ def _record_operator(args: argparse.Namespace) -> int:
         for skipped in summary["skipped"]:
             print(f"skipped: {skipped['path']}: {skipped['reason']}")
         print(f"run {run.run_id}: {run.path}, summary {summary_path}")
+    if short:
+        print(f"error: only {successes} of the {stop_at} successful episodes wanted in {cap} episodes "
+              f"(the cap); raise --max-episodes or check the task", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -35,7 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-feedforward", action="store_true",
                    help="PD targets = next pose, without the inverse-dynamics force")
     p.add_argument("--retarget-config", type=Path, action="append", default=[], metavar="YAML",
-                   help="a RetargetConfig YAML for the hand it names (repeatable); replaces that hand's default")
+                   help="a RetargetConfig YAML for the hand it names (repeatable); replaces that hand's "
+                        "defaults, the per-task ones included")
     p.add_argument("--no-datasets", action="store_true", help="report only, write no datasets")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_translate)
@@ -44,7 +45,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _translate(args: argparse.Namespace) -> int:
     from manyhands.retarget.actions import ActionConfig
     from manyhands.retarget.config import RetargetConfig
-    from manyhands.retarget.translate import TranslateConfig, default_retarget_configs, translate_folder
+    from manyhands.retarget.translate import (
+        TranslateConfig,
+        default_retarget_configs,
+        default_task_retarget_configs,
+        translate_folder,
+    )
     from manyhands.robots.registry import list_hands
 
     if args.demo_dir.is_file():
@@ -56,14 +62,17 @@ def _translate(args: argparse.Namespace) -> int:
     if not hands or unknown:
         raise UserError(f"unknown hand(s) {unknown or hands}; registered: {', '.join(list_hands())}")
     retarget = default_retarget_configs()
+    task_retarget = default_task_retarget_configs()
     for path in args.retarget_config:
         loaded = RetargetConfig.from_yaml(path)
         if loaded.hand not in hands:
             raise UserError(f"{path}: a config for hand {loaded.hand!r}, which --hands does not list")
         retarget[loaded.hand] = loaded
+        for per_hand in task_retarget.values():  # a given config is that hand's for every task
+            per_hand.pop(loaded.hand, None)
     config = TranslateConfig(
         actions=ActionConfig(cutoff_hz=args.cutoff_hz, feedforward=not args.no_feedforward),
-        retarget=retarget, keep_failed=args.keep_failed, include_failed_sources=args.include_failed_sources,
+        retarget=retarget, task_retarget=task_retarget, keep_failed=args.keep_failed, include_failed_sources=args.include_failed_sources,
         finger_pose=args.finger_pose,
     )
     with removed_if_left_empty(args.out):

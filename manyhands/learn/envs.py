@@ -84,6 +84,8 @@ class EnvSpec:
     """override of the registered horizon (None keeps it)"""
     fix_adroit_reward: bool = True
     """wrap the gymnasium-robotics Adroit v1 envs with :class:`AdroitDAPGRewardSign`"""
+    domain_randomization: dict[str, Any] | None = None
+    """a :class:`manyhands.sim.randomization.DomainRandomization` as its fields (``--dr``); None: none"""
 
     def __post_init__(self) -> None:
         resolve_env_id(self.env_id)
@@ -96,11 +98,29 @@ class EnvSpec:
             raise UserError(f"max_episode_steps must be an integer >= 1 or null, got {steps!r}")
         if not isinstance(self.fix_adroit_reward, bool):
             raise UserError(f"fix_adroit_reward must be true or false, got {self.fix_adroit_reward!r}")
+        if self.domain_randomization is not None:
+            # Checked (and normalized: a number becomes its range) where it enters, config.json included.
+            self.domain_randomization = self.randomization().to_dict()
+
+    def randomization(self):
+        """The domain randomization of this env (a DomainRandomization), or None."""
+        if self.domain_randomization is None:
+            return None
+        from manyhands.sim.randomization import from_dict
+
+        return from_dict(self.domain_randomization, "domain_randomization")
 
     def make(self) -> gymnasium.Env:
         """Build the env (with the reward-sign fix where it applies)."""
         env_id = resolve_env_id(self.env_id)  # again: a spec's fields may have been changed since it was built
         kwargs = dict(self.kwargs)
+        dr = self.randomization()
+        if dr is not None:
+            for key, value in dr.to_env_kwargs().items():
+                if key in kwargs and kwargs[key] != value:
+                    raise UserError(f"env kwarg {key}={kwargs[key]!r} contradicts the domain randomization's "
+                                    f"{value!r}; set it in one place")
+                kwargs[key] = value
         if self.max_episode_steps is not None:
             kwargs["max_episode_steps"] = self.max_episode_steps
         try:
@@ -110,6 +130,10 @@ class EnvSpec:
             if "unexpected keyword argument" not in str(exc):
                 raise
             raise UserError(f"{env_id}: {' '.join(str(exc).split())}") from None
+        if dr is not None:
+            from manyhands.sim.randomization import apply
+
+            env = apply(env, dr)  # reseeded by every reset(seed=...), so rollouts stay reproducible
         task = _ADROIT_SIGN_BUG.get(env_id)
         if task is not None and self.fix_adroit_reward:
             env = AdroitDAPGRewardSign(env, task)

@@ -22,10 +22,13 @@ come from the robot's inverse dynamics tau = f_inv(q, q', q''). Here:
    "next pose" targets). Finger targets are normalized over the actuator's
    ctrlrange. The root targets are reached through palm twists: each step's
    twist moves the palm pose of the current root targets onto the desired one
-   (world frame; ``root_twist="joint"`` instead inverts the env's damped least
-   squares map on the palm Jacobian exactly), and the env's root-target
+   (world frame). A flying hand's twist is the codec's exact inverse
+   (:meth:`~manyhands.sim.action_codec.ActionCodec.twist_to`: a rotation vector,
+   no Euler angles); an arm-mounted hand's is the palm pose error
+   (``root_twist="joint"`` instead inverts the env's damped least squares map on
+   the palm Jacobian exactly). The env's root-target
    integration (float32 rounding, [-1, 1] clipping, then the codec's decoding:
-   the damped least squares step and workspace clipping) is simulated
+   its exact pose step or damped least squares step, and the clipping) is simulated
    alongside, so that each twist corrects what the earlier ones left over.
 
 Torques are state-aligned (row t: f_inv at frame t); actions are step-aligned
@@ -53,8 +56,9 @@ class ActionConfig:
 
     cutoff_hz: float = 5.0  # low-pass cutoff (the paper's teleop filter: 5 Hz); 0 disables it
     feedforward: bool = True  # PD targets that deliver the inverse-dynamics force (else: next pose)
-    # Palm twist from the world-frame pose error of the palm ("pose") or from the root
-    # joint-target error through the Jacobian ("joint"); see compute_actions.
+    # Arm-mounted hands: palm twist from the world-frame pose error of the palm ("pose") or
+    # from the root joint-target error through the Jacobian ("joint"); a flying hand's is
+    # always the codec's exact inverse. See compute_actions.
     root_twist: str = "pose"
 
     def __post_init__(self) -> None:
@@ -259,9 +263,14 @@ def compute_actions(
     root = np.asarray(initial_root_ctrl, dtype=float).copy()
     probe = qf[0].copy()  # a joint vector whose root part is set for palm poses
     rotvec, quat = np.empty(3), np.empty(4)
+    flying = codec.flying is not None
     for t in range(n_steps):
-        jac = robot.palm_jacobian(qf[t])
-        if config.root_twist == "pose":
+        jac = None if flying else robot.palm_jacobian(qf[t])
+        if flying:
+            # The codec's exact inverse: the palm displacement and rotation vector from the
+            # pose of the current root targets to the desired one (Euler angles play no part).
+            twist = codec.twist_to(root, targets[t, :6], jac)
+        elif config.root_twist == "pose":
             # The twist that moves the palm pose of the current root targets onto the
             # desired one, in the world: it depends on rotations, not on Euler angles,
             # so a path near the root hinges' gimbal lock (pitch +-pi/2) or across the

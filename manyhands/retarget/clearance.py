@@ -59,11 +59,19 @@ class ObjectTrack:
     body_pos: np.ndarray  # (T, B, 3)
     body_rot: np.ndarray  # (T, B, 3, 3)
     hand_distance: np.ndarray  # (T,) operator's hand to object, m (<= 0: touching; DISTANCE_CAP: at least that)
+    # Where the operator's fingertips touched the object (manyhands.retarget.contacts): the
+    # landmarks (fingertips) and per frame the touched surface point (T, F, 3), NaN where not touching.
+    contact_landmarks: tuple[str, ...] = ()
+    contact_points: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.hand_distance)
         if self.body_pos.shape != (n, len(self.bodies), 3) or self.body_rot.shape != (n, len(self.bodies), 3, 3):
             raise UserError("ObjectTrack: body poses must be (T, B, 3) and (T, B, 3, 3) for T distances")
+        if self.contact_points is None:
+            self.contact_points = np.full((n, len(self.contact_landmarks), 3), np.nan)
+        if self.contact_points.shape != (n, len(self.contact_landmarks), 3):
+            raise UserError("ObjectTrack: contact_points must be (T, F, 3) for T frames and F contact landmarks")
         if any(not 0 <= g.body < len(self.bodies) for g in self.geoms):
             raise UserError("ObjectTrack: a geom names a body the track does not have")
 
@@ -86,6 +94,8 @@ class ObjectTrack:
             np.einsum("tij,tbj->tbi", rot, self.body_pos) + pos[:, None, :],
             np.einsum("tij,tbjk->tbik", rot, self.body_rot),
             self.hand_distance.copy(),
+            self.contact_landmarks,
+            np.einsum("tij,tfj->tfi", rot, self.contact_points) + pos[:, None, :],  # NaN stays NaN
         )
 
 

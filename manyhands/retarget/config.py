@@ -8,7 +8,8 @@ scale the source; the rest is grouped by concern:
 * ``online`` (:class:`OnlineConfig`): the live solver's limits per frame;
 * ``pinch`` (:class:`PinchConfig`): the DexPilot cost's pinch switching;
 * ``root`` (:class:`RootConfig`): root slack of a flying hand, the arm's origin;
-* ``object_clearance`` (:class:`ClearanceConfig`): the offline object-clearance term.
+* ``object_clearance`` (:class:`ClearanceConfig`): the offline object-clearance term;
+* ``contact`` (:class:`ContactConfig`): the offline contact-preserving term.
 
 Fields left ``None`` (keypoints, scale, palm_offset) are filled from the hand by
 :meth:`RetargetConfig.resolve`:
@@ -179,6 +180,19 @@ class ClearanceConfig:
                    f"RetargetConfig.object_clearance.{name} must be >= 0, got {getattr(self, name)}")
 
 
+@dataclass(frozen=True)
+class ContactConfig:
+    """Contact preservation (offline, when the object's track has the operator's fingertip contacts; see
+    manyhands.retarget.contacts)."""
+
+    # On frames where an operator fingertip touched the object, the robot's fingertip is pulled onto the
+    # touched surface point with this weight per m^2 (the keypoints' scale: a tip weighs 1); 0 turns it off.
+    weight: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check(self.weight >= 0, f"RetargetConfig.contact.weight must be >= 0, got {self.weight}")
+
+
 _GROUPS: dict[str, type] = {
     "keypoint_weights": KeypointWeights,
     "solver": SolverConfig,
@@ -186,6 +200,7 @@ _GROUPS: dict[str, type] = {
     "pinch": PinchConfig,
     "root": RootConfig,
     "object_clearance": ClearanceConfig,
+    "contact": ContactConfig,
 }
 
 # The earlier flat field names -> (group, field): still read from YAML and accepted as keywords.
@@ -212,6 +227,7 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "arm_origin": ("root", "arm_origin"),
     "clearance": ("object_clearance", "margin"),
     "clearance_weight": ("object_clearance", "weight"),
+    "contact_weight": ("contact", "weight"),
 }
 
 
@@ -231,6 +247,7 @@ class RetargetConfig:
     pinch: PinchConfig = field(default_factory=PinchConfig)
     root: RootConfig = field(default_factory=RootConfig)
     object_clearance: ClearanceConfig = field(default_factory=ClearanceConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)
 
     def __init__(
         self,
@@ -244,10 +261,11 @@ class RetargetConfig:
         pinch: PinchConfig | None = None,
         root: RootConfig | None = None,
         object_clearance: ClearanceConfig | None = None,
+        contact: ContactConfig | None = None,
         **flat: Any,
     ) -> None:
         given = {"keypoint_weights": keypoint_weights, "solver": solver, "online": online, "pinch": pinch,
-                 "root": root, "object_clearance": object_clearance}
+                 "root": root, "object_clearance": object_clearance, "contact": contact}
         groups = {name: value if value is not None else cls() for (name, cls), value in
                   zip(_GROUPS.items(), given.values())}
         changes: dict[str, dict[str, Any]] = {}

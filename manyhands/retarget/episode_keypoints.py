@@ -19,6 +19,10 @@ Two things beyond reading states back:
   step's: a recorder that appended a reused buffer by reference) is re-simulated
   from the commands it recorded, and the re-simulation is checked against the
   stored states that are right (:func:`stale_rows`, :func:`resimulate_states`).
+
+The object's track (:class:`~manyhands.retarget.clearance.ObjectTrack`) also
+carries, per frame, where each of the operator's fingertips touched the object
+(:mod:`manyhands.retarget.contacts`), read from the same states.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from manyhands.data.recording import Episode
 from manyhands.errors import UserError
 from manyhands.hand.skeleton import LANDMARK_NAMES
 from manyhands.retarget.clearance import ObjectTrack, hand_object_distance, obstacle_geoms
+from manyhands.retarget.contacts import TIP_LANDMARKS, fingertip_contacts, fingertip_geoms
 from manyhands.sim.teleop_driver import TeleopDriver
 
 # Largest allowed difference between the reset scene and the recorded first
@@ -251,6 +256,9 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
     hand_geoms = np.flatnonzero(colliding & (model.body_rootid[model.geom_bodyid] == root_id))
     body_pos, body_rot = np.empty((n, len(body_ids), 3)), np.empty((n, len(body_ids), 3, 3))
     distance = np.empty(n)
+    # The fingertips' touches of the object (the contact-preserving term of the retargeting).
+    tips = fingertip_geoms(model, {name: model.site(name).id for name in TIP_LANDMARKS})
+    touched = np.empty((n, len(tips), 3))
     for t in range(n):
         if t == 0:
             mujoco.mj_setState(model, data, initial, integration)
@@ -259,6 +267,7 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
         # The simulated hand (not the targets) against the object: the clearance it kept.
         mujoco.mj_kinematics(model, data)
         distance[t] = hand_object_distance(model, data, hand_geoms, object_geoms)
+        touched[t] = fingertip_contacts(data, tips, object_geoms)  # the contacts that pass left
         body_pos[t], body_rot[t] = data.xpos[body_ids], data.xmat[body_ids].reshape(-1, 3, 3)
         if finger_pose == "target":
             data.qpos[finger_qpos] = data.ctrl[finger_act]  # ctrl is part of the state: the targets
@@ -278,5 +287,5 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
         control_dt=float(meta.timestep or env.control_dt),
         keypoints={name: sites[:, k].copy() for k, name in enumerate(names)},
         wrist_pos=wrist_pos, wrist_rot=wrist_rot, object_pos=object_pos, success=bool(episode.success),
-        extra=extra, objects=ObjectTrack(bodies, geoms, body_pos, body_rot, distance),
+        extra=extra, objects=ObjectTrack(bodies, geoms, body_pos, body_rot, distance, tuple(tips), touched),
     )

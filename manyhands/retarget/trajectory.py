@@ -12,7 +12,10 @@ three translations to x, within a box about the wrist-anchored position and with
 a quadratic cost, for hands whose fingers cannot curl as far as a person's;
 object clearance (``config.clearance`` with an :class:`ObjectTrack`) penalizes
 robot-object distances below what the operator's hand kept
-(:mod:`manyhands.retarget.clearance`).
+(:mod:`manyhands.retarget.clearance`); and where the track carries the operator's
+fingertip contacts, the contact term pulls each robot fingertip onto the point the
+operator's touched (:mod:`manyhands.retarget.contacts`), as extra keypoint rows
+with per-frame weights in the same objective.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import numpy as np
 from manyhands.errors import UserError
 from manyhands.retarget.clearance import ObjectTrack
 from manyhands.retarget.config import RetargetConfig
+from manyhands.retarget.contacts import contact_targets
 from manyhands.retarget.keypoints import SourceKeypoints, as_source, palm_anchored_targets
 from manyhands.retarget.kinematics import HandKinematics
 from manyhands.retarget.problem import DAMPING_START, KeypointProblem
@@ -54,8 +58,18 @@ class RetargetResult:
         return float(np.mean(self.keypoint_error))
 
 
+def contact_rows(config: RetargetConfig, objects: ObjectTrack | None) -> list[tuple[int, int]]:
+    """The contact term's rows: (keypoint index, index into ``objects.contact_landmarks``) per fingertip both have."""
+    if objects is None or config.contact.weight <= 0:
+        return []
+    landmarks = [lm for _, lm in config.keypoints]
+    return [(landmarks.index(lm), f) for f, lm in enumerate(objects.contact_landmarks) if lm in landmarks]
+
+
 def position_problem(hand: RobotHand, config: RetargetConfig, objects: ObjectTrack | None = None) -> KeypointProblem:
-    """The offline problem: every config keypoint matched in position (root frame), the object kept clear of."""
+    """The offline problem: every config keypoint matched in position (root frame), the object kept clear of,
+    and -- when the track has the operator's fingertip contacts -- one more row per fingertip for the
+    contact term (weight 0 until a frame's contact sets it, see :mod:`manyhands.retarget.contacts`)."""
     sites = tuple(s for s, _ in config.keypoints)
     obstacles = None
     clearance = config.object_clearance
@@ -63,9 +77,11 @@ def position_problem(hand: RobotHand, config: RetargetConfig, objects: ObjectTra
         obstacles = (len(objects.bodies), objects.geoms, clearance.margin)
     kin = HandKinematics(hand, sites, root_slack=config.root.slack, obstacles=obstacles)
     k = len(sites)
-    weights = [config.weight_of(lm) for _, lm in config.keypoints]
+    rows = contact_rows(config, objects)
+    weights = [config.weight_of(lm) for _, lm in config.keypoints] + [0.0] * len(rows)
+    task = list(range(k)) + [kp for kp, _ in rows]
     return KeypointProblem(
-        kin, list(range(k)), [-1] * k, weights, config.solver.alpha, config.root.slack_weight, clearance.weight
+        kin, task, [-1] * len(task), weights, config.solver.alpha, config.root.slack_weight, clearance.weight
     )
 
 
@@ -123,9 +139,20 @@ def retarget_trajectory(
     anchor = problem.local_positions(x_default)[landmarks.index("palm")] + np.asarray(config.palm_offset)
     local = src.local()
     targets = palm_anchored_targets(local, landmarks, anchor, config.scale)
-
     n_frames = src.n_frames
-    weight_sum = float(problem.weights.sum())
+    # Per frame: the keypoint rows, then the contact rows (the touched point where a fingertip touched).
+    rows = contact_rows(config, objects)
+    row_targets, row_weights = targets, np.tile(problem.weights, (n_frames, 1))
+    n_contact_frames = 0
+    if rows:
+        w_pos, w_rot = src.wrist()
+        anchored = w_pos + np.einsum("tij,tj->ti", w_rot, local["palm"] - anchor)
+        touched = contact_targets(objects.contact_points[:, [f for _, f in rows]], anchored, w_rot)
+        on = np.isfinite(touched).all(axis=2)  # (T, C)
+        row_targets = np.concatenate([targets, np.where(on[..., None], touched, targets[:, [k for k, _ in rows]])],
+                                     axis=1)
+        row_weights[:, len(landmarks):] = np.where(on, config.contact.weight, 0.0)
+        n_contact_frames = int(on.any(axis=1).sum())
     xs = np.empty((n_frames, kin.n_free))
     iterations = np.empty(n_frames, dtype=int)
     frame_ms = np.empty(n_frames)
@@ -146,14 +173,16 @@ def retarget_trajectory(
         if len(kin.obstacle_mocap):
             kin.set_obstacle_poses(objects.body_pos[t], objects.body_rot[t])
             frame_required = None if np.isnan(required[t]) else float(required[t])
+        frame_targets, frame_weights = row_targets[t], row_weights[t]
+        weight_sum = float(frame_weights.sum())
         if x_prev is None:
             sol = problem.solve_multistart(
-                problem.cold_starts(), targets[t], None, required=frame_required, damping=damping,
-                max_iters=solver.cold_iters, **limits,
+                problem.cold_starts(), frame_targets, None, frame_weights, required=frame_required,
+                damping=damping, max_iters=solver.cold_iters, **limits,
             )
         else:
             sol = problem.solve(
-                x_prev, targets[t], x_prev, required=frame_required, damping=damping,
+                x_prev, frame_targets, x_prev, frame_weights, required=frame_required, damping=damping,
                 max_iters=solver.max_iters, **limits,
             )
             rms = np.sqrt(sol.cost / weight_sum)
@@ -161,8 +190,8 @@ def retarget_trajectory(
                 # The error jumped: the source did, and the warm start may sit in a poor basin
                 # (see KeypointProblem.cold_starts); try the cold starts too, keep the best.
                 rescue = problem.solve_multistart(
-                    problem.cold_starts(), targets[t], x_prev, required=frame_required, damping=sol.damping,
-                    max_iters=solver.cold_iters, **limits,
+                    problem.cold_starts(), frame_targets, x_prev, frame_weights, required=frame_required,
+                    damping=sol.damping, max_iters=solver.cold_iters, **limits,
                 )
                 if rescue.cost < sol.cost:
                     rescue.iterations += sol.iterations
@@ -185,6 +214,8 @@ def retarget_trajectory(
         info["max_root_shift_mm"] = float(1e3 * np.abs(shift).max())
     if len(kin.obstacle_mocap):
         info["clearance_frames"] = int(np.isfinite(required).sum())
+    if rows:
+        info["contact_frames"] = n_contact_frames
     if not include_root:
         return RetargetResult(
             q_fingers, finger_names, local_err, landmarks, sites, iterations, frame_ms, config, False, info

@@ -68,6 +68,21 @@ def default_retarget_configs() -> dict[str, Any]:
     return {"svh": RetargetConfig(hand="svh", root_slack=0.04, root_slack_weight=0.3, clearance=0.02)}
 
 
+def default_task_retarget_configs() -> dict[str, dict[str, Any]]:
+    """Per task, hand configs that replace :func:`default_retarget_configs`' for that task's episodes.
+
+    Flip mug, SVH: no root slack. The slack is for wrapping grasps (fingers that
+    cannot curl as far reach the object with the palm); in the flip two straight
+    fingers go into the mug's mouth while the ring and little fingers are curled
+    out of the way, and the slack moved the palm by up to 2.5 cm to chase those
+    curled fingers, pulling the index and middle tips out of the mouth (SVH flip
+    replay 2 % with the slack; see docs/translate/README.md).
+    """
+    from manyhands.retarget.config import RetargetConfig
+
+    return {"manyhands/FlipMug-v0": {"svh": RetargetConfig(hand="svh", clearance=0.02)}}
+
+
 @dataclass(frozen=True)
 class TranslateConfig:
     """What a translation does besides the defaults of its stages."""
@@ -75,6 +90,8 @@ class TranslateConfig:
     actions: ActionConfig = field(default_factory=ActionConfig)
     # hand name -> RetargetConfig; a hand missing here gets the hand's own default
     retarget: dict[str, Any] = field(default_factory=default_retarget_configs)
+    # task env id -> hand name -> RetargetConfig, ahead of ``retarget`` for that task's episodes
+    task_retarget: dict[str, dict[str, Any]] = field(default_factory=default_task_retarget_configs)
     keep_failed: bool = False  # keep demos whose replay failed (they are always reported)
     include_failed_sources: bool = False  # also translate episodes the operator did not solve
     finger_pose: str = "target"  # customized-hand finger keypoints at the PD targets or the simulated joints
@@ -237,7 +254,8 @@ def translate_episode(path: str | Path, hand: str, config: TranslateConfig | Non
     raw = env.unwrapped
 
     t0 = time.perf_counter()
-    q, kp_error = retarget_source(source, raw, robot, _episode_config(config.retarget.get(hand), raw.hand, meta))
+    hand_config = config.task_retarget.get(meta.task, {}).get(hand) or config.retarget.get(hand)
+    q, kp_error = retarget_source(source, raw, robot, _episode_config(hand_config, raw.hand, meta))
     timings["retarget"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

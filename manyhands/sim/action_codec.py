@@ -2,10 +2,16 @@
 
 An action is ``6 + n_f`` numbers in [-1, 1] (see :class:`~manyhands.sim.env.ManyHandsEnv`):
 
-* entries 0-5, the palm twist: times :attr:`ActionCodec.twist_scale` (m/s, rad/s)
-  and the control period, through damped least squares on the palm Jacobian,
-  added to the current root targets, clipped to the root limits (a flying
-  wrist also to the world workspace box);
+* entries 0-5, the palm twist (world frame): times :attr:`ActionCodec.twist_scale`
+  (m/s, rad/s) and the control period, a palm displacement and a rotation vector.
+  A flying wrist (:class:`~manyhands.sim.flying_root.FlyingRoot`) applies them
+  exactly to the pose of its current root targets -- the rotation vector to the
+  target rotation, the displacement to the palm site -- and takes the hinges'
+  Euler angles nearest the current ones: no linearization, no wrap, no clip at
+  +-pi (the hinges are unlimited; a flip turns the wrist past pi). An arm-mounted
+  hand goes through damped least squares on the palm Jacobian. Either way the
+  result is clipped to the root limits (a flying wrist's position also to the
+  world workspace box);
 * entries 6.., the finger targets: ``mid + a * half`` over each finger
   actuator's range.
 
@@ -26,6 +32,7 @@ from manyhands.errors import UserError
 from manyhands.geometry import quat_to_mat
 from manyhands.robots.base import PALM_ANGULAR_SPEED, PALM_LINEAR_SPEED, RobotHand
 from manyhands.sim.controllers import PALM_DLS_DAMPING, DampedLeastSquares
+from manyhands.sim.flying_root import FlyingRoot
 
 
 @dataclass(frozen=True)
@@ -53,8 +60,9 @@ class ActionCodec:
     finger_high: np.ndarray
     root_low: np.ndarray  # (6,) root actuator target limits
     root_high: np.ndarray
-    damping: float = PALM_DLS_DAMPING  # of the twist -> root velocity solve
+    damping: float = PALM_DLS_DAMPING  # of the twist -> root velocity solve (arm-mounted hands)
     root_frame: RootFrame | None = None  # a flying hand with a turned root frame
+    flying: FlyingRoot | None = None  # a flying hand: twists are applied to its wrist pose exactly
     finger_mid: np.ndarray = field(init=False, repr=False)
     finger_half: np.ndarray = field(init=False, repr=False)
     twist_step: np.ndarray = field(init=False, repr=False)  # twist_scale * control_dt
@@ -98,8 +106,12 @@ class ActionCodec:
     def from_model(
         cls, model: mujoco.MjModel, hand: RobotHand, control_dt: float,
         workspace_low: np.ndarray, workspace_high: np.ndarray,
+        linear_speed: float = PALM_LINEAR_SPEED, angular_speed: float = PALM_ANGULAR_SPEED,
     ) -> ActionCodec:
-        """The codec of ``hand`` in a compiled task scene (ranges from the model, the workspace for a flying hand)."""
+        """The codec of ``hand`` in a compiled task scene (ranges from the model, the workspace for a flying hand).
+
+        ``linear_speed`` / ``angular_speed``: the palm speeds (m/s, rad/s) of a unit action entry.
+        """
         m = model
         finger = np.array([m.actuator(n).id for n in hand.finger_actuators], dtype=np.intp)
         root = np.array([m.actuator(n).id for n in hand.root_actuators], dtype=np.intp)
@@ -120,13 +132,13 @@ class ActionCodec:
             j = m.actuator_trnid[a, 0]
             if m.jnt_limited[j]:
                 rlo[k], rhi[k] = max(rlo[k], m.jnt_range[j, 0]), min(rhi[k], m.jnt_range[j, 1])
-        frame = None
+        frame = flying = None
         if hand.mounting == "flying":
-            # Euler angles are kept within one turn; the wrist position goes through the world box.
-            rlo[3:] = np.maximum(rlo[3:], -math.pi)
-            rhi[3:] = np.minimum(rhi[3:], math.pi)
+            # The hinges' Euler angles are not clipped (unlimited hinges, continuous targets: see
+            # flying_root); the wrist position goes through the world box.
             body = m.body(hand.root_body).id
             origin, rot = m.body_pos[body].copy(), quat_to_mat(m.body_quat[body])
+            flying = FlyingRoot(origin, rot, _palm_in_root(m, body, m.site(hand.palm_site).id))
             ws_low, ws_high = np.asarray(workspace_low, dtype=float), np.asarray(workspace_high, dtype=float)
             if np.allclose(rot, np.eye(3), atol=1e-12):
                 # With an unrotated root the world box is a box of slide targets:
@@ -135,8 +147,8 @@ class ActionCodec:
                 rhi[:3] = np.minimum(rhi[:3], ws_high - origin)
             else:
                 frame = RootFrame(origin, rot, ws_low, ws_high)
-        twist_scale = np.array([PALM_LINEAR_SPEED] * 3 + [PALM_ANGULAR_SPEED] * 3)
-        return cls(twist_scale, float(control_dt), lo, hi, rlo, rhi, PALM_DLS_DAMPING, frame)
+        twist_scale = np.array([float(linear_speed)] * 3 + [float(angular_speed)] * 3)
+        return cls(twist_scale, float(control_dt), lo, hi, rlo, rhi, PALM_DLS_DAMPING, frame, flying)
 
     # ------------------------------------------------------------------ shape
     @property
@@ -153,9 +165,10 @@ class ActionCodec:
         """Same scaling, ranges, limits and damping (array fields compared by value)."""
         if not isinstance(other, ActionCodec):
             return NotImplemented
-        if (self.root_frame is None) != (other.root_frame is None):
+        if (self.root_frame is None) != (other.root_frame is None) or self.flying != other.flying:
             return False
-        pairs = [(getattr(self, f.name), getattr(other, f.name)) for f in fields(self) if f.name != "root_frame"]
+        pairs = [(getattr(self, f.name), getattr(other, f.name)) for f in fields(self)
+                 if f.name not in ("root_frame", "flying")]
         if self.root_frame is not None:
             pairs += [(getattr(self.root_frame, f.name), getattr(other.root_frame, f.name)) for f in fields(RootFrame)]
         return all(np.array_equal(a, b) for a, b in pairs)
@@ -176,6 +189,19 @@ class ActionCodec:
             target[:3] = frame.rot.T @ (world - frame.origin)
         return target
 
+    def clip_absolute_root(self, target: np.ndarray) -> np.ndarray:
+        """:meth:`clip_root` for absolute root targets (``env.step_targets``, teleoperation); in place, returned.
+
+        A flying wrist's hinge targets are also kept within +-pi there, as they
+        always were: the scripted operators' motions were tuned with it (the flip
+        script commands the roll past pi and relies on the stop). Palm twists
+        (:meth:`decode_root`) are not clipped so.
+        """
+        self.clip_root(target)
+        if self.flying is not None:
+            np.clip(target[3:], -math.pi, math.pi, out=target[3:])
+        return target
+
     def decode_root(
         self, action: np.ndarray, root_ctrl: np.ndarray, jac: np.ndarray, out: np.ndarray | None = None
     ) -> np.ndarray:
@@ -184,8 +210,10 @@ class ActionCodec:
         ``root_ctrl``: the root targets now; ``jac``: the palm Jacobian (6, 6)
         over the root DoFs; ``out``: a (6,) float64 buffer.
         """
-        # The twist scaled by the control period: the solve gives the target increment.
+        # The twist scaled by the control period: a palm displacement and a rotation vector.
         twist = np.multiply(action[:6], self.twist_step, out=self._twist)
+        if self.flying is not None:  # applied to the wrist pose exactly (jac unused)
+            return self.clip_root(self.flying.step(root_ctrl, twist, np.empty(6) if out is None else out))
         dq = self._dls.solve(jac, twist, out)
         dq += root_ctrl
         return self.clip_root(dq)
@@ -209,8 +237,22 @@ class ActionCodec:
         return np.asarray(twist, dtype=float) / self.twist_scale
 
     def root_twist(self, jac: np.ndarray, root_velocity: np.ndarray) -> np.ndarray:
-        """The palm twist whose root velocity, as the env's solve maps it, is ``root_velocity`` (6,)."""
+        """The palm twist whose root velocity, as the env's DLS solve maps it, is ``root_velocity`` (6,).
+
+        The arm-mounted hands' inverse; a flying hand's exact one is :meth:`twist_to`.
+        """
         return self._dls.twist_for(jac, root_velocity)
+
+    def twist_to(self, root_ctrl: np.ndarray, target: np.ndarray, jac: np.ndarray) -> np.ndarray:
+        """The palm twist (m/s, rad/s) whose decoding from root targets ``root_ctrl`` gives ``target`` (6,).
+
+        Exact for a flying hand (a pose difference: any Euler triple of the target
+        rotation will do); through the DLS inverse for an arm-mounted one.
+        """
+        root_ctrl, target = np.asarray(root_ctrl, dtype=float), np.asarray(target, dtype=float)
+        if self.flying is not None:
+            return self.flying.twist_between(root_ctrl, target) / self.control_dt
+        return self.root_twist(jac, (target - root_ctrl) / self.control_dt)
 
     def encode_fingers(self, targets: np.ndarray) -> np.ndarray:
         """Finger action entries (..., n_f), not clipped, that command these finger targets."""
@@ -225,6 +267,19 @@ class ActionCodec:
         targets = np.asarray(targets, dtype=float)
         if targets.shape != (self.n_actions,):
             raise UserError(f"targets must have shape ({self.n_actions},), got {targets.shape}")
-        velocity = (targets[:6] - np.asarray(root_ctrl, dtype=float)) / self.control_dt
-        raw = np.r_[self.twist_action(self.root_twist(jac, velocity)), self.encode_fingers(targets[6:])]
+        raw = np.r_[self.twist_action(self.twist_to(root_ctrl, targets[:6], jac)), self.encode_fingers(targets[6:])]
         return np.clip(raw, -1.0, 1.0).astype(np.float32)
+
+
+def _palm_in_root(model: mujoco.MjModel, root_body: int, palm_site: int) -> np.ndarray:
+    """The palm site's position in the root body's frame; refused unless the site moves rigidly with the root body."""
+    body = int(model.site_bodyid[palm_site])
+    while body != root_body:
+        if model.body_jntnum[body] > 0 or body == 0:
+            raise UserError(f"the palm site {model.site(palm_site).name!r} must move with the root body "
+                            "(no joint between them) for a flying hand")
+        body = int(model.body_parentid[body])
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    rot = data.xmat[root_body].reshape(3, 3)
+    return rot.T @ (data.site_xpos[palm_site] - data.xpos[root_body])

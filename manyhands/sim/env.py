@@ -21,7 +21,7 @@ from gymnasium import spaces
 
 from manyhands.errors import UserError
 from manyhands.geometry import axis_angle_quat, mat_to_euler_xyz, quat_mul, quat_to_mat
-from manyhands.robots.base import RobotHand
+from manyhands.robots.base import PALM_ANGULAR_SPEED, RobotHand
 from manyhands.robots.registry import build_hand
 from manyhands.sim import observation
 from manyhands.sim.action_codec import ActionCodec
@@ -59,17 +59,20 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     | index | meaning | unit after scaling |
     |---|---|---|
     | 0-2 | palm linear velocity, world x, y, z (x 1.0 m/s) | m/s |
-    | 3-5 | palm angular velocity, world x, y, z (x 1.57 rad/s) | rad/s |
+    | 3-5 | palm angular velocity, world x, y, z (x ``palm_angular_speed``: 1.57 rad/s, Flip mug 6 rad/s) | rad/s |
     | 6.. | finger position targets, one per *actuated* finger DoF (``hand.finger_actuators``), -1..1 over the actuator's ctrlrange | rad (or the actuator's unit) |
 
     ``action_codec`` (:class:`~manyhands.sim.action_codec.ActionCodec`) is this
-    mapping, both ways; ``step`` decodes with it. The palm twist is turned into
-    root joint velocities by damped least squares
-    on the palm site's Jacobian (flying hands: the 6 root joints; the xArm6 +
-    Allegro: the 6 arm joints), multiplied by the control period and added to
-    the root position targets, which are clipped to the workspace (flying: a
-    world box for the wrist; arm: the joint ranges). Coupled finger joints follow
-    their masters in the model and take no action entries.
+    mapping, both ways; ``step`` decodes with it. The palm twist, times the
+    control period, moves the root position targets: a flying hand's exactly, as
+    a palm displacement and a rotation vector applied to the wrist pose of its
+    targets, whose hinge angles stay continuous (nearest the previous ones; never
+    wrapped or clipped at +-pi, so after more than a full turn a hinge can leave
+    the observation bound of +-2 pi); the xArm6 + Allegro's through damped least
+    squares on the palm site's Jacobian over its 6 arm joints. The targets are
+    then clipped to the workspace (flying: a world box for the wrist; arm: the
+    joint ranges). Coupled finger joints follow their masters in the model and
+    take no action entries.
 
     ## Observation space
     ``Box(low, high, (n,), float32)``, a concatenation of the parts below; the
@@ -149,6 +152,8 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     # World box the flying wrist's position target stays in.
     workspace_low: ClassVar[tuple[float, float, float]] = (-0.55, -0.5, 0.0)
     workspace_high: ClassVar[tuple[float, float, float]] = (0.45, 0.5, 0.6)
+    # Palm angular speed of a unit action entry (rad/s); a task whose operators turn the wrist faster raises it.
+    palm_angular_speed: ClassVar[float] = PALM_ANGULAR_SPEED
 
     def __init__(
         self,
@@ -297,7 +302,8 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             raise UserError(f"hand {hand.name!r}: expected 6 root actuators, got {len(self._root_act_ids)}")
 
         self.action_codec = ActionCodec.from_model(
-            m, hand, self.control_dt, np.asarray(self.workspace_low), np.asarray(self.workspace_high)
+            m, hand, self.control_dt, np.asarray(self.workspace_low), np.asarray(self.workspace_high),
+            angular_speed=self.palm_angular_speed,
         )
         self.palm_site_id = m.site(hand.palm_site).id
         self._palm = PalmVelocityController(m, self.palm_site_id, self._root_dof_ids)
@@ -466,7 +472,9 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         """One control period towards absolute actuator targets; returns what :meth:`step` returns.
 
         ``root_targets`` (6,) are clipped as an action's are (root limits, the
-        workspace); ``finger_targets`` (one per finger actuator) are used as given.
+        workspace), a flying wrist's hinge angles also to +-pi
+        (:meth:`ActionCodec.clip_absolute_root`); ``finger_targets`` (one per
+        finger actuator) are used as given.
         Called on the raw env, it bypasses the TimeLimit wrapper.
         """
         root = np.array(root_targets, dtype=float)
@@ -475,7 +483,7 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             raise UserError(f"targets must have shapes (6,) and ({self.action_codec.n_fingers},), "
                             f"got {root.shape} and {fingers.shape}")
         d = self.data
-        d.ctrl[self._root_act] = self.action_codec.clip_root(root)
+        d.ctrl[self._root_act] = self.action_codec.clip_absolute_root(root)
         d.ctrl[self._finger_act] = fingers
         return self._advance()
 

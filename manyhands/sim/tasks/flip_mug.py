@@ -20,6 +20,12 @@ MUG_YAW_RANGE = math.pi  # start yaw ~ U(0, pi)
 SUCCESS_ANGLE = math.radians(5.0)  # mug axis within 5 degrees of vertical
 STAGE1_ANGLE = math.radians(45.0)  # stage 1: raised more than half way
 SUCCESS_BONUS = 10.0
+# With ``settle_time`` > 0 success is judged on a mug at rest: upright and slower than these
+# for that long, so a mug swung through upright in the hand, or still rocking after it was
+# let go, does not count.
+SETTLE_LINEAR_SPEED = 0.03  # m/s
+SETTLE_ANGULAR_SPEED = 0.5  # rad/s
+SETTLE_TIME = 0.1  # s (5 control steps): the suggested settle_time
 
 
 # -- reward terms, echoed in info["reward_<name>"]
@@ -44,7 +50,7 @@ def displacement_term(xy_shift: float) -> float:
 
 
 def success_term(success: bool) -> float:
-    """+10 while the mug stands within 5 degrees of upright."""
+    """+10 while the mug stands within 5 degrees of upright, at rest."""
     return SUCCESS_BONUS if success else 0.0
 
 
@@ -70,8 +76,14 @@ class FlipMugEnv(ManyHandsEnv):
 
     ## Success and stages
     ``info["success"]``: the angle between the mug's axis and world up (the
-    paper: between its -z axis and gravity) is below 5 degrees. ``stage1``: the
-    mug raised past 45 degrees; ``stage2``: success.
+    paper: between its -z axis and gravity) is below 5 degrees. With
+    ``settle_time`` > 0 the mug must also be at rest: upright and slower than
+    0.03 m/s and 0.5 rad/s for the last ``settle_time`` seconds, so a mug swung
+    through upright, or still rocking on its bottom after it was let go, is not
+    yet a success. It is 0 (off) by default: the scripted operator stands the mug
+    up in the last ~10 steps of the horizon, and with 0.1 s
+    (:data:`SETTLE_TIME`) its flip success fell from 68 % to 21 % (28 of 134,
+    seed 1000). ``stage1``: the mug raised past 45 degrees; ``stage2``: success.
 
     ## Start state
     The hand palm down above the table (wrist at (-0.15, 0, 0.25) m); the mug
@@ -85,10 +97,13 @@ class FlipMugEnv(ManyHandsEnv):
     | argument | default | meaning |
     |---|---|---|
     | ycb_root | None | a directory in the official YCB layout: use the real 025_mug mesh (convex hull) |
+    | settle_time | 0.0 | s the mug must have been upright and at rest for success (0: judged on the angle alone) |
     | others | | shared, see :class:`~manyhands.sim.env.ManyHandsEnv` |
 
     ## Version history
-    * v0: first release.
+    * v0: first release. Later in v0: ``settle_time`` (see above); the palm angular speed of a unit action is 6 rad/s
+      (``palm_angular_speed``; the other tasks keep 1.57 rad/s), as operators turn
+      the wrist at up to ~4 rad/s (95th percentile) in a flip.
     """
 
     task_name = "flip_mug"
@@ -96,9 +111,16 @@ class FlipMugEnv(ManyHandsEnv):
     n_substeps = 5
     horizon = 200
     wrist_pos = (-0.17, 0.0, 0.22)
+    palm_angular_speed = 6.0  # rad/s: a flip turns the wrist half a turn in about a second
 
-    def __init__(self, hand: str | RobotHand = "customized", *, ycb_root: str | Path | None = None, **kwargs) -> None:
+    def __init__(
+        self, hand: str | RobotHand = "customized", *, ycb_root: str | Path | None = None, settle_time: float = 0.0,
+        **kwargs,
+    ) -> None:
         self.ycb_root = None if ycb_root is None else Path(ycb_root)
+        if not settle_time >= 0:
+            raise ValueError(f"settle_time must be >= 0 s, got {settle_time}")
+        self.settle_time = float(settle_time)
         super().__init__(hand, **kwargs)
 
     def _build_task(self, spec: mujoco.MjSpec) -> None:
@@ -113,6 +135,8 @@ class FlipMugEnv(ManyHandsEnv):
 
     def _init_task(self) -> None:
         self._obj_qpos = int(self.model.jnt_qposadr[self.model.joint("object_joint").id])
+        self._obj_dof = int(self.model.jnt_dofadr[self.model.joint("object_joint").id])
+        self._rest_since = math.inf
 
     def _after_init(self) -> None:
         # Lying down: the mug's axis along world x, the handle sideways (+y); it
@@ -121,6 +145,7 @@ class FlipMugEnv(ManyHandsEnv):
         pos, quat = self._settle_free_body("object_joint", (0.0, 0.0, 0.5 * OBJECTS["mug"].size[1] + 0.003), lying)
         self._rest_z, self._rest_quat = float(pos[2]), quat
         self._start_xy = np.zeros(2)
+        self._rest_since = math.inf
 
     def _reset_task(self) -> None:
         rng, d = self.np_random, self.data
@@ -130,17 +155,31 @@ class FlipMugEnv(ManyHandsEnv):
         d.qpos[a : a + 3] = (xy[0], xy[1], self._rest_z)
         d.qpos[a + 3 : a + 7] = quat_mul(yaw_quat(yaw), self._rest_quat)
         self._start_xy = xy
+        self._rest_since = math.inf  # sim time since which the mug has been upright and still
 
     def mug_axis_cos(self) -> float:
         """Cosine of the angle between the mug's axis (bottom to rim) and world up."""
         return float(self.data.xmat[self._object_body_id, 8])
+
+    def _settled(self, upright: bool) -> bool:
+        """Whether the mug has been upright (and, with a settle_time, at rest that long); the same answer however often asked."""
+        if self.settle_time == 0:
+            return upright
+        d, a = self.data, self._obj_dof
+        v, w = d.qvel[a : a + 3], d.qvel[a + 3 : a + 6]
+        still = upright and math.sqrt(float(v @ v)) < SETTLE_LINEAR_SPEED and math.sqrt(float(w @ w)) < SETTLE_ANGULAR_SPEED
+        if not still:
+            self._rest_since = math.inf
+        elif self._rest_since == math.inf:
+            self._rest_since = float(d.time)
+        return float(d.time) - self._rest_since >= self.settle_time - 1e-9
 
     def _evaluate(self) -> tuple[dict[str, float], bool, bool, bool]:
         d = self.data
         mug = d.xpos[self._object_body_id].tolist()
         cos_axis = float(d.xmat[self._object_body_id, 8])
         contact = d.sensordata[self._contact_sensor] > 0
-        success = cos_axis > math.cos(SUCCESS_ANGLE)
+        success = self._settled(cos_axis > math.cos(SUCCESS_ANGLE))
         shift = math.hypot(mug[0] - self._start_xy[0], mug[1] - self._start_xy[1])
         terms = {
             "reach": reach_term(math.dist(d.site_xpos[self.palm_site_id].tolist(), mug)),
