@@ -307,8 +307,9 @@ def test_a_format_1_config_json_still_loads_with_the_defaults_it_ran_with(tmp_pa
     assert written["format"] == 3 and TrainConfig.from_dict(written) == config
     old = json.loads(FORMAT_1_CONFIG)
     assert {k: v for k, v in written.items() if k in old and k != "out"} == {
-        k: v for k, v in old.items() if k not in ("out", "bc", "algo_args")} | {
-        "bc": {**old["bc"], "log_std": "init"}, "algo_args": {**old["algo_args"], "demo_weight": "paper"}}
+        k: v for k, v in old.items() if k not in ("out", "bc", "algo_args", "env")} | {
+        "bc": {**old["bc"], "log_std": "init"}, "algo_args": {**old["algo_args"], "demo_weight": "paper"},
+        "env": {**old["env"], "domain_randomization": None}}
 
 
 def test_a_config_json_of_a_newer_format_is_refused(tmp_path: Path) -> None:
