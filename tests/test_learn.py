@@ -247,7 +247,8 @@ def test_the_fast_path_keeps_wrappers_that_change_numbers() -> None:
     assert all(np.array_equal(2 * x.rewards, y.rewards) and np.array_equal(x.obs, y.obs) for x, y in zip(a, b))
 
 
-def test_the_numpy_value_fit_follows_autograd_and_torch_adam() -> None:
+@pytest.mark.parametrize(("weight_decay", "features"), [(0.0, "normalized"), (1e-1, "mjrl")])
+def test_the_numpy_value_fit_follows_autograd_and_torch_adam(weight_decay: float, features: str) -> None:
     from manyhands.learn.sampler import Trajectory
     from manyhands.learn.value_fit import ValueFit, discounted_returns
 
@@ -255,13 +256,13 @@ def test_the_numpy_value_fit_follows_autograd_and_torch_adam() -> None:
     paths = [Trajectory(rng.standard_normal((30, 3)).astype(np.float32), np.zeros((30, 1), np.float32),
                         rng.standard_normal(30), np.zeros(3, np.float32), False, False, i) for i in range(4)]
     torch.manual_seed(0)
-    fast, ref = ValueMLP(3), ValueMLP(3)
+    fast, ref = ValueMLP(3, features=features), ValueMLP(3, features=features)
     ref.load_state_dict(fast.state_dict())
-    fit = ValueFit(fast, 30, 0.99, epochs=2, batch_size=16, lr=1e-2, seed=1)
+    fit = ValueFit(fast, 30, 0.99, epochs=2, batch_size=16, lr=1e-2, seed=1, weight_decay=weight_decay)
     # The reference: autograd on the loss of ValueFit.fit, torch's Adam, the same minibatch order.
-    opt = torch.optim.Adam(ref.parameters(), lr=1e-2)
+    opt = torch.optim.Adam(ref.parameters(), lr=1e-2, weight_decay=weight_decay)
     obs = torch.as_tensor(np.concatenate([p.obs for p in paths]))
-    t = torch.as_tensor(np.concatenate([np.arange(30)] * 4), dtype=torch.float32) / 30
+    t = torch.as_tensor(np.concatenate([np.arange(30)] * 4), dtype=torch.float32)
     ret = torch.as_tensor(np.concatenate([discounted_returns(p.rewards, 0.99) for p in paths]), dtype=torch.float32)
     ref.return_scale.fill_(float(ret.abs().mean()))
     ref.scale_fitted.fill_(True)
@@ -272,12 +273,12 @@ def test_the_numpy_value_fit_follows_autograd_and_torch_adam() -> None:
             order = torch.randperm(len(obs), generator=generator)
             for start in range(0, len(obs), 16):
                 idx = order[start:start + 16]
-                loss = (((ref(obs[idx], t[idx]) - ret[idx]) / ref.return_scale) ** 2).mean()
+                loss = (((ref(obs[idx], t[idx], 30) - ret[idx]) / ref.return_scale) ** 2).mean()
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
     with torch.no_grad():
-        assert mse == pytest.approx(float(((ref(obs, t) - ret) ** 2).mean()), rel=1e-4)
+        assert mse == pytest.approx(float(((ref(obs, t, 30) - ret) ** 2).mean()), rel=1e-4)
     for a, b in zip(fast.parameters(), ref.parameters()):
         assert torch.allclose(a, b, atol=1e-5)
     # Adam's state is the torch optimizer's, in its format: a checkpoint resumes it.
@@ -521,16 +522,19 @@ def test_algorithm_settings_are_flags_and_reach_the_config(tmp_path: Path) -> No
     flags = ["--gamma", "0.9", "--gae-lambda", "0.8", "--cg-iters", "3", "--cg-damping", "0.01",
              "--vf-epochs", "1", "--vf-batch-size", "16", "--vf-lr", "0.01", "--bc-epochs", "2", "--bc-lr", "0.01",
              "--lambda0", "0.2", "--demo-weight", "mjrl", "--bc-log-std", "demos", "--hidden", "8", "8",
-             "--init-log-std", "-1", "--envs-per-worker", "3"]
+             "--init-log-std", "-1", "--envs-per-worker", "3", "--vf-weight-decay", "0.01", "--vf-features", "mjrl",
+             "--surrogate", "mjrl", "--bc-transforms", "--value-hidden", "16"]
     assert main(_train_args(tmp_path / "run", demos, 1, *flags)) == 0
     config = json.loads((tmp_path / "run" / "config.json").read_text())
-    assert config["envs_per_worker"] == 3 and config["format"] == 3
+    assert config["envs_per_worker"] == 3 and config["format"] == 4
     assert config["algo_args"] == {
         "gamma": 0.9, "gae_lambda": 0.8, "step_size": 0.05, "cg_iters": 3, "cg_damping": 0.01,
         "fisher_subsample": 1, "vf_epochs": 1, "vf_batch_size": 16, "vf_lr": 0.01, "lambda0": 0.2,
-        "lambda1": 0.95, "demo_weight": "mjrl"}
-    assert config["bc"] == {"epochs": 2, "batch_size": 32, "lr": 0.01, "log_std": "demos"}
-    assert config["hidden"] == [8, 8] and config["init_log_std"] == -1
+        "lambda1": 0.95, "demo_weight": "mjrl", "vf_weight_decay": 0.01, "vf_features": "mjrl", "surrogate": "mjrl"}
+    assert config["bc"] == {"epochs": 2, "batch_size": 32, "lr": 0.01, "log_std": "demos", "transforms": True}
+    assert config["hidden"] == [8, 8] and config["init_log_std"] == -1 and config["value_hidden"] == [16]
+    assert torch.load(tmp_path / "run" / "checkpoint" / "value.pt", weights_only=True)["net.0.weight"].shape \
+        == (16, 3 + 4)
     assert torch.load(tmp_path / "run" / "checkpoint" / "policy.pt", weights_only=True)["mean_net.0.weight"].shape \
         == (8, 3)
     # A setting of another algorithm is refused, not ignored; so is a resume that changes one.
@@ -538,3 +542,133 @@ def test_algorithm_settings_are_flags_and_reach_the_config(tmp_path: Path) -> No
     assert main(["train", "--resume", "--gamma", "0.5", "--quiet", "--out", str(tmp_path / "run")]) == 2
     assert main(["train", "--resume", "--gamma", "0.9", "--hidden", "8", "8", "--iterations", "2", "--quiet",
                  "--out", str(tmp_path / "run")]) == 0
+
+
+# ---- --preset mjrl ----------------------------------------------------------
+def _parsed_config(tmp_path: Path, *flags: str):
+    """The TrainConfig that ``manyhands train`` would run for ``flags`` (Pendulum, dapg)."""
+    from manyhands.cli.learn import _config_from_args
+    from manyhands.cli.main import build_parser
+
+    args = build_parser().parse_args(["train", "--env", "Pendulum-v1", "--demos", str(tmp_path / "d.npz"),
+                                      "--out", str(tmp_path / "run"), *flags])
+    return _config_from_args(args, args.seed)
+
+
+# What mjrl's DAPG runs (hand_dapg dapg/examples/dapg.txt; mjrl's dapg.py, gaussian_mlp.py, mlp_baseline.py).
+MJRL = {"hidden": (32, 32), "init_log_std": 0.0, "value_hidden": (128, 128), "trajectories_per_iter": 200,
+        "iterations": 100}
+MJRL_BC = {"epochs": 5, "batch_size": 32, "lr": 1e-3, "log_std": "demos", "transforms": True}
+MJRL_DAPG = {"gamma": 0.995, "gae_lambda": 0.97, "step_size": 0.05, "cg_iters": 10, "cg_damping": 1e-4,
+             "fisher_subsample": 1, "vf_epochs": 2, "vf_batch_size": 64, "vf_lr": 1e-3, "vf_weight_decay": 1e-3,
+             "vf_features": "mjrl", "lambda0": 1e-2, "lambda1": 0.95, "demo_weight": "mjrl", "surrogate": "mjrl"}
+
+
+def test_preset_mjrl_sets_mjrl_settings_and_given_flags_override_it(tmp_path: Path) -> None:
+    from dataclasses import fields
+
+    config = _parsed_config(tmp_path, "--preset", "mjrl")
+    assert {k: getattr(config, k) for k in MJRL} == MJRL
+    assert {k: getattr(config.bc, k) for k in MJRL_BC} == MJRL_BC
+    assert {k: getattr(config.algo_args, k) for k in MJRL_DAPG} == MJRL_DAPG
+    # Every DAPG setting is the preset's: none left at a project default by accident.
+    assert {f.name for f in fields(DAPGArgs)} == set(MJRL_DAPG)
+    mixed = _parsed_config(tmp_path, "--preset", "mjrl", "--lambda0", "0.05", "--value-hidden", "64",
+                           "--no-bc-transforms")
+    assert (mixed.algo_args.lambda0, mixed.value_hidden, mixed.bc.transforms) == (0.05, (64,), False)
+    assert mixed.algo_args.lambda1 == 0.95 and mixed.init_log_std == 0.0
+    # On another algorithm the preset sets the settings that algorithm has.
+    npg = _parsed_config(tmp_path, "--preset", "mjrl", "--algo", "npg")
+    assert npg.algo_args == NPGArgs(vf_weight_decay=1e-3, vf_features="mjrl") and npg.value_hidden == (128, 128)
+
+
+def test_a_default_config_is_the_dataclass_defaults(tmp_path: Path) -> None:
+    from manyhands.learn.config import TrainConfig
+
+    config = _parsed_config(tmp_path)
+    assert config == TrainConfig(algo="dapg", env=EnvSpec("Pendulum-v1"), out=tmp_path / "run",
+                                 demos=str(tmp_path / "d.npz"), algo_args=DAPGArgs())
+    assert config.bc == BCArgs() and config.algo_args == DAPGArgs()
+    assert (config.value_hidden, config.bc.transforms, config.algo_args.vf_weight_decay,
+            config.algo_args.vf_features, config.algo_args.surrogate) == (None, False, 0.0, "normalized", "paper")
+
+
+def test_preset_runs_record_resolved_fields_and_resume_treats_the_preset_as_flags(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    demos = _pendulum_demos(tmp_path / "demos.npz")
+    preset, plain = tmp_path / "preset", tmp_path / "plain"
+    assert main(_train_args(preset, demos, 1, "--preset", "mjrl", "--lambda0", "0.05")) == 0
+    saved = json.loads((preset / "config.json").read_text())
+    assert "preset" not in saved and saved["value_hidden"] == [128, 128] and saved["bc"]["transforms"] is True
+    assert saved["algo_args"]["lambda0"] == 0.05 and saved["algo_args"]["surrogate"] == "mjrl"
+    # The run folder alone says what ran: resuming needs no --preset, and the same preset agrees with it.
+    assert main(_train_args(preset, demos, 2, "--resume")) == 0
+    assert main(_train_args(preset, demos, 3, "--resume", "--preset", "mjrl", "--lambda0", "0.05")) == 0
+    capsys.readouterr()
+    # The preset's lambda0 (1e-2) differs from the run's 0.05: refused like a differing flag.
+    assert main(_train_args(preset, demos, 4, "--resume", "--preset", "mjrl")) == 2
+    assert "--lambda0 0.01 (the run has 0.05)" in capsys.readouterr().err
+    assert main(_train_args(plain, demos, 1)) == 0
+    assert main(_train_args(plain, demos, 2, "--resume", "--preset", "mjrl")) == 2
+    assert "--value-hidden" in capsys.readouterr().err
+
+
+def test_mjrl_surrogate_scales_advantages_and_demo_weights_like_mjrl() -> None:
+    torch.manual_seed(0)
+    policy = GaussianMLPPolicy(3, 1)
+    paths = _pendulum_paths(policy)
+    rng = np.random.default_rng(1)
+    demo_obs, demo_act = rng.standard_normal((7, 3)).astype(np.float32), rng.standard_normal((7, 1)).astype(np.float32)
+    args = {"lambda0": 0.3, "lambda1": 0.9, "demo_weight": "mjrl"}
+    value = ValueMLP(3)  # one baseline for both: the same GAE advantages
+    paper = DAPG(policy, value, DAPGArgs(**args), 20, demo_obs, demo_act).build_batch(paths, 2)
+    mjrl_algo = DAPG(policy, value, DAPGArgs(**args, surrogate="mjrl"), 20, demo_obs, demo_act)
+    mjrl = mjrl_algo.build_batch(paths, 2)
+    n, m = 60, 7
+    adv = paper.advantages.double()
+    # mjrl: all_adv = 1e-2 * concat(adv / std(adv), lam0 lam1^k), averaged over all n + m samples.
+    all_adv = 1e-2 * torch.cat([adv / adv.std(unbiased=False), torch.full((m,), 0.3 * 0.9**2, dtype=torch.float64)])
+    assert torch.allclose(mjrl.advantages.double(), all_adv[:n] * n / (n + m), rtol=1e-5)
+    assert torch.allclose(mjrl.extra_weights.double(), all_adv[n:] * n / (n + m), rtol=1e-6)
+    # The surrogate's gradient is mjrl's: mean over on-policy and demo samples of ratio * all_adv.
+    obs, act = torch.cat([mjrl.obs, mjrl.extra_obs]), torch.cat([mjrl.actions, mjrl.extra_actions])
+    old = policy.log_prob(obs, act).detach()
+    params = list(policy.parameters())
+    ref = torch.autograd.grad(((policy.log_prob(obs, act) - old).exp() * all_adv.float()).mean(), params)
+    ours = torch.autograd.grad(mjrl_algo.surrogate(mjrl, old[:n], old[n:]), params)
+    for a, b in zip(ours, ref):
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-9)
+
+
+def test_bc_transforms_reproduce_demo_actions_on_shifted_scaled_observations() -> None:
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (512, 3))
+    obs = (100.0 + 50.0 * x).astype(np.float32)  # far from zero mean / unit std
+    actions = (20.0 + 8.0 * np.tanh(x @ [[1.0, -0.5], [0.3, 0.8], [-0.6, 0.2]])).astype(np.float32)
+    errors = {}
+    for transforms in (True, False):
+        torch.manual_seed(0)
+        policy = GaussianMLPPolicy(3, 2, action_transform=transforms)
+        policy.normalizer.fit(obs)
+        behaviour_clone(policy, obs, actions, BCArgs(epochs=20, transforms=transforms))
+        with torch.no_grad():
+            mean = policy.mean(torch.as_tensor(obs)).numpy()
+        errors[transforms] = float(np.abs(mean - actions).mean())
+        # The torch-free rollout workers compute the same mean, transform included.
+        assert np.allclose(numpy_mean_action(policy_arrays(policy), obs.astype(np.float64)), mean, atol=1e-3)
+    assert errors[True] < 0.1 * actions.std() and errors[True] < 0.1 * errors[False]
+    assert not hasattr(GaussianMLPPolicy(3, 2), "act_scale")  # the default policy's checkpoints are unchanged
+
+
+def test_mjrl_value_features_are_clipped_obs_and_four_time_powers() -> None:
+    from manyhands.learn.policies import value_features
+
+    obs = torch.tensor([[0.0, 50.0, -3.0], [200.0, -0.5, 1.0]])
+    steps = torch.tensor([0.0, 500.0])
+    feats = value_features("mjrl", obs, obs, steps, horizon=100)
+    assert feats.shape == (2, 3 + 4)
+    assert torch.allclose(feats[:, :3], torch.tensor([[0.0, 1.0, -0.3], [1.0, -0.05, 0.1]]))
+    assert torch.allclose(feats[1, 3:], torch.tensor([0.5, 0.25, 0.125, 0.0625]))
+    assert value_features("normalized", obs, obs, steps, horizon=1000).shape == (2, 4)
+    value = ValueMLP(3, hidden=(128, 128), features="mjrl")
+    assert value.net[0].in_features == 7 and value(obs, steps, 100).shape == (2,)

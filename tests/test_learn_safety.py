@@ -304,11 +304,13 @@ def test_a_format_1_config_json_still_loads_with_the_defaults_it_ran_with(tmp_pa
     # envs_per_worker's default changed with format 3: an older run gets the 1 it ran with.
     assert config.envs_per_worker == 1
     written = config.to_dict()
-    assert written["format"] == 3 and TrainConfig.from_dict(written) == config
+    assert written["format"] == 4 and TrainConfig.from_dict(written) == config
     old = json.loads(FORMAT_1_CONFIG)
     assert {k: v for k, v in written.items() if k in old and k != "out"} == {
         k: v for k, v in old.items() if k not in ("out", "bc", "algo_args", "env")} | {
-        "bc": {**old["bc"], "log_std": "init"}, "algo_args": {**old["algo_args"], "demo_weight": "paper"},
+        "bc": {**old["bc"], "log_std": "init", "transforms": False},
+        "algo_args": {**old["algo_args"], "demo_weight": "paper", "vf_weight_decay": 0.0, "vf_features": "normalized",
+                      "surrogate": "paper"},
         "env": {**old["env"], "domain_randomization": None}}
 
 
@@ -316,8 +318,8 @@ def test_a_config_json_of_a_newer_format_is_refused(tmp_path: Path) -> None:
     from manyhands.errors import UserError
     from manyhands.learn.config import load_config
 
-    (tmp_path / "config.json").write_text(json.dumps({**json.loads(FORMAT_1_CONFIG), "format": 4}))
-    with pytest.raises(UserError, match="format 4"):
+    (tmp_path / "config.json").write_text(json.dumps({**json.loads(FORMAT_1_CONFIG), "format": 5}))
+    with pytest.raises(UserError, match="format 5"):
         load_config(tmp_path)
 
 

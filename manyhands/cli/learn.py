@@ -70,7 +70,7 @@ def _add_train_args(p: argparse.ArgumentParser, ablation: bool = False) -> None:
     (:func:`manyhands.learn.options.add_options`): a new field is a new flag, its docstring the help.
     """
     from manyhands.learn.bc import BCArgs
-    from manyhands.learn.config import ALGOS, DEFAULT_ALGO, DEFAULT_ENV_ID, TrainConfig
+    from manyhands.learn.config import ALGOS, DEFAULT_ALGO, DEFAULT_ENV_ID, PRESETS, TrainConfig
     from manyhands.learn.options import add_options
 
     p.add_argument("--algo", choices=ALGOS, help=f"(default {DEFAULT_ALGO})")
@@ -85,6 +85,9 @@ def _add_train_args(p: argparse.ArgumentParser, ablation: bool = False) -> None:
                                 "(docs/sim2real/training.md)")
     p.add_argument("--no-adroit-reward-fix", action="store_true", default=None,
                    help="keep gymnasium-robotics' Adroit v1 reward sign bug (see manyhands.learn.envs)")
+    p.add_argument("--preset", choices=sorted(PRESETS),
+                   help="a named set of settings, applied before the flags given (which override it): mjrl, "
+                        "aravindr93/mjrl's DAPG as the DAPG paper's code ran it (docs/learning/README.md#--preset-mjrl)")
     add_options(p, TrainConfig, exclude=_not_flags(ablation))
     add_options(p.add_argument_group("behaviour cloning (the warm start of dapg and bc)"), BCArgs, prefix="bc")
     group = p.add_argument_group("the algorithm (bc uses only --gamma and the --vf-* value fit)")
@@ -144,6 +147,23 @@ def _algo_flags(args: argparse.Namespace) -> dict:
     return given
 
 
+def _apply_preset(args: argparse.Namespace, algo: str) -> None:
+    """Fill the flags not given with ``--preset``'s values (algorithm settings only where ``algo`` has them)."""
+    from manyhands.learn.config import ARGS_CLASS, PRESETS
+    from manyhands.learn.options import dest
+
+    if getattr(args, "preset", None) is None:
+        return
+    algo_fields = {f.name for f in fields(ARGS_CLASS[algo])}
+    for key, value in PRESETS[args.preset].items():
+        group, _, name = key.rpartition(".")
+        if group == "algo_args" and name not in algo_fields:
+            continue
+        target = dest("bc" if group == "bc" else "", name)
+        if getattr(args, target, None) is None:
+            setattr(args, target, list(value) if isinstance(value, tuple) else value)
+
+
 def _config_from_args(args: argparse.Namespace, seed: int | None):
     """A TrainConfig from the parsed arguments; flags not given take the dataclasses' defaults."""
     from manyhands.errors import UserError
@@ -160,6 +180,7 @@ def _config_from_args(args: argparse.Namespace, seed: int | None):
     spec = EnvSpec(args.env or DEFAULT_ENV_ID, kwargs, args.max_episode_steps, not args.no_adroit_reward_fix,
                    _dr_fields(args))
     algo = args.algo or DEFAULT_ALGO
+    _apply_preset(args, algo)
     args_class = ARGS_CLASS[algo]
     algo_given = _algo_flags(args)
     foreign = [name for name in algo_given if name not in {f.name for f in fields(args_class)}]
@@ -202,6 +223,7 @@ def _resume_config(args: argparse.Namespace):
     from manyhands.learn.config import RESUMABLE, load_config
 
     config = load_config(args.out)
+    _apply_preset(args, args.algo or config.algo)
     saved = _flag_values(config)
     conflicts = []
     for flag, value in saved.items():

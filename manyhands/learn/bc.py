@@ -4,7 +4,11 @@ mjrl's warm start: mean squared error between mu(s) and the demo action, Adam
 (lr 1e-3), minibatches of 32, 5 epochs. The log std is not trained (MSE does not
 see it). By default it stays where the policy put it (``init_log_std``, -0.5, the
 paper's setting); mjrl's BC instead sets it to the log of the demo actions' std per
-dimension, which ``BCArgs.log_std = "demos"`` does.
+dimension, which ``BCArgs.log_std = "demos"`` does. mjrl's BC also sets the policy's
+output shift / scale to the demo actions' mean / std (its ``set_transformations``;
+the input side, observations normalized by the demo mean / std, every DAPG run here
+has): ``BCArgs.transforms`` does (the policy must have been built with
+``action_transform``, which the runner does from this field).
 """
 
 from __future__ import annotations
@@ -33,7 +37,12 @@ class BCArgs:
     """the policy's log std after the warm start: init keeps --init-log-std (the paper's fixed -0.5); \
 demos sets it to the log of the demo actions' std per dimension (mjrl's BC)"""
 
+    transforms: bool = False
+    """scale and shift the policy's output by the demo actions' std and mean (mjrl's set_transformations)"""
+
     def __post_init__(self) -> None:
+        if not isinstance(self.transforms, bool):
+            raise UserError(f"transforms must be true or false, got {self.transforms!r}")
         if self.epochs < 0 or self.batch_size < 1 or self.lr <= 0:
             raise UserError("epochs must be >= 0, batch_size >= 1 and lr > 0")
         if self.log_std not in ("init", "demos"):
@@ -48,6 +57,8 @@ def behaviour_clone(policy: GaussianMLPPolicy, obs: np.ndarray, actions: np.ndar
         spread = np.log(np.maximum(np.asarray(actions, dtype=np.float64).std(0), np.exp(MIN_LOG_STD)))
         with torch.no_grad():
             policy.log_std.copy_(torch.as_tensor(spread, dtype=torch.float32))
+    if args.transforms:
+        policy.set_action_transform(actions)
     obs_t = torch.as_tensor(obs, dtype=torch.float32)
     act_t = torch.as_tensor(actions, dtype=torch.float32)
     params = list(policy.mean_net.parameters())

@@ -13,7 +13,8 @@ named by the run folder.
 plus ``format`` and, for readers, ``task``, ``hand`` and ``run_name``. Files of format
 1 (no ``format`` key, written before the fields of format 2 existed) still load: a
 field they lack takes its default, which is what those runs used -- except
-``envs_per_worker``, whose default became 10 with format 3: older files get 1.
+``envs_per_worker``, whose default became 10 with format 3: older files get 1. ``PRESETS`` are named sets
+of field values (``train --preset``); a config.json holds the resolved fields, never a preset name.
 """
 
 from __future__ import annotations
@@ -47,12 +48,31 @@ DEFAULT_ENV_ID = "manyhands/Relocate-v0"
 # depend only on (seed, iteration), whatever the workers or backend), or, for
 # ``iterations``, only how long the run goes on. Every other field must match.
 RESUMABLE = ("iterations", "workers", "backend", "address", "checkpoint_every")
-CONFIG_FORMAT = 3  # 2: "format" written, init_log_std, bc.log_std and algo_args.demo_weight added; 3: envs_per_worker
+CONFIG_FORMAT = 4  # 2: "format" written, init_log_std, bc.log_std and algo_args.demo_weight added; 3: envs_per_worker;
+# 4: value_hidden, bc.transforms, algo_args.vf_weight_decay, vf_features and surrogate (defaults: what older runs did)
 # Fields added after format 1 whose default then differs from what older runs did (format, value they ran with).
 _OLD_DEFAULTS = {"envs_per_worker": (3, 1)}
 _DERIVED = ("task", "hand", "run_name")  # written by to_dict for readers, recomputed on load
 # Present in every config.json ever written; refused when absent rather than defaulted.
 _REQUIRED = ("algo", "env", "seed", "iterations", "trajectories_per_iter")
+
+# Named sets of field values (``train --preset``), applied before the flags given, which override them.
+# Keys: a TrainConfig field, or ``bc.<field>`` / ``algo_args.<field>`` (algo_args fields apply where the
+# algorithm has them). mjrl: aravindr93/mjrl's DAPG as run by hand_dapg's dapg/examples/dapg.txt
+# (docs/learning/README.md#--preset-mjrl).
+PRESETS: dict[str, dict[str, Any]] = {
+    "mjrl": {
+        "hidden": (32, 32), "init_log_std": 0.0, "value_hidden": (128, 128),
+        "trajectories_per_iter": 200, "iterations": 100,
+        "bc.epochs": 5, "bc.batch_size": 32, "bc.lr": 1e-3, "bc.log_std": "demos", "bc.transforms": True,
+        "algo_args.gamma": 0.995, "algo_args.gae_lambda": 0.97, "algo_args.step_size": 0.05,
+        "algo_args.cg_iters": 10, "algo_args.cg_damping": 1e-4, "algo_args.fisher_subsample": 1,
+        "algo_args.vf_epochs": 2, "algo_args.vf_batch_size": 64, "algo_args.vf_lr": 1e-3,
+        "algo_args.vf_weight_decay": 1e-3, "algo_args.vf_features": "mjrl",
+        "algo_args.lambda0": 1e-2, "algo_args.lambda1": 0.95, "algo_args.demo_weight": "mjrl",
+        "algo_args.surrogate": "mjrl",
+    },
+}
 
 
 def _integer(name: str, value: Any, minimum: int, optional: bool = False) -> int | None:
@@ -111,7 +131,9 @@ class TrainConfig:
     algo_args: NPGArgs = field(default_factory=NPGArgs)
     """NPGArgs / TRPOArgs / DAPGArgs of the algorithm"""
     hidden: tuple[int, ...] = (32, 32)
-    """hidden layer widths of the policy and the value MLPs (mjrl's sizes)"""
+    """hidden layer widths of the policy MLP, and of the value MLP unless --value-hidden is given (mjrl's policy sizes)"""
+    value_hidden: tuple[int, ...] | None = None
+    """hidden layer widths of the value MLP (none: those of --hidden; mjrl's baseline: 128 128)"""
     init_log_std: float = INIT_LOG_STD
     """log std of the policy's exploration noise at the start (the paper's -0.5, std ~0.6)"""
     label: str = ""
@@ -144,6 +166,10 @@ class TrainConfig:
         if isinstance(self.hidden, (str, bytes)) or not hasattr(self.hidden, "__iter__"):
             raise UserError(f"hidden must be a list of layer widths, got {self.hidden!r}")
         self.hidden = tuple(_integer("hidden (each width)", w, 1) for w in self.hidden)
+        if self.value_hidden is not None:
+            if isinstance(self.value_hidden, (str, bytes)) or not hasattr(self.value_hidden, "__iter__"):
+                raise UserError(f"value_hidden must be a list of layer widths or null, got {self.value_hidden!r}")
+            self.value_hidden = tuple(_integer("value_hidden (each width)", w, 1) for w in self.value_hidden)
         if (isinstance(self.init_log_std, bool) or not isinstance(self.init_log_std, numbers.Real)
                 or not -20 <= self.init_log_std <= 5):
             raise UserError(f"init_log_std must be a number in [-20, 5], got {self.init_log_std!r}")

@@ -9,6 +9,14 @@ at iteration k. The ``max A`` factor is the paper's; mjrl's DAPG code leaves it 
 (its demo term weighs ``lambda0 lambda1^k`` against advantages normalized to unit
 std). ``DAPGArgs.demo_weight`` picks one: ``paper`` (the default) or ``mjrl``.
 
+mjrl also scales its batch differently: ``all_adv = 1e-2 * concat(adv / std(adv),
+demo_weights)`` and the surrogate is the mean over on-policy and demo samples
+together (here: the sum over both divided by the on-policy count N).
+``DAPGArgs.surrogate = "mjrl"`` does that, by multiplying advantages and demo weights
+by ``1e-2 / std(adv) * N / (N + M)`` (resp. ``1e-2 * N / (N + M)``); NPG's normalized
+step makes the overall scale nearly irrelevant (it still enters CG's stopping test
+and the logged surrogate gain).
+
 DAPG changes nothing of NPG's update: :meth:`DAPG.build_batch`
 adds the demonstrations as the batch's extra log-likelihood term with that
 weight, and :meth:`NPG.update_policy` follows it (the Fisher matrix is still
@@ -30,6 +38,8 @@ from manyhands.learn.npg import NPG, NPGArgs, PolicyBatch
 from manyhands.learn.policies import GaussianMLPPolicy, ValueMLP
 from manyhands.learn.sampler import Trajectory
 
+MJRL_ADV_SCALE = 1e-2  # mjrl's DAPG: all_adv = 1e-2 * concat(adv / std(adv), demo_adv)
+
 
 @dataclass
 class DAPGArgs(NPGArgs):
@@ -43,8 +53,14 @@ class DAPGArgs(NPGArgs):
     """weight of each demo sample at iteration k: paper, lambda0 lambda1^k max A (the paper's formula); \
 mjrl, lambda0 lambda1^k (mjrl's code, against advantages of unit std)"""
 
+    surrogate: Literal["paper", "mjrl"] = "paper"
+    """scale of the batch: paper, advantages of unit std and demo weights as they are, summed over N on-policy \
+samples; mjrl, both times 1e-2 and averaged over on-policy and demo samples together (mjrl's DAPG)"""
+
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.surrogate not in ("paper", "mjrl"):
+            raise UserError(f"surrogate must be paper or mjrl, got {self.surrogate!r}")
         if self.lambda0 < 0 or not 0 < self.lambda1 <= 1:
             raise UserError(f"lambda0 must be >= 0 and lambda1 in (0, 1], got {self.lambda0}, {self.lambda1}")
         if self.demo_weight not in ("paper", "mjrl"):
@@ -72,5 +88,12 @@ class DAPG(NPG):
         """NPG's batch plus the demonstrations weighted by :func:`demo_weight`."""
         batch = super().build_batch(paths, iteration)
         w = demo_weight(self.args, iteration, batch.advantages)
-        return replace(batch, extra_obs=self.demo_obs, extra_actions=self.demo_actions,
+        advantages = batch.advantages
+        if self.args.surrogate == "mjrl":
+            n, m = advantages.shape[0], self.demo_obs.shape[0]
+            share = MJRL_ADV_SCALE * n / (n + m)
+            adv64 = advantages.double()
+            advantages = (adv64 / (adv64.std(unbiased=False) + 1e-8) * share).float()
+            w *= share
+        return replace(batch, advantages=advantages, extra_obs=self.demo_obs, extra_actions=self.demo_actions,
                        extra_weights=torch.full((self.demo_obs.shape[0],), w, dtype=torch.float32))

@@ -26,12 +26,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
 
 from manyhands.errors import UserError
-from manyhands.learn.policies import GaussianMLPPolicy, ValueMLP, flat_params, set_flat_params
+from manyhands.learn.policies import VALUE_FEATURES, GaussianMLPPolicy, ValueMLP, flat_params, set_flat_params
 from manyhands.learn.sampler import Trajectory
 from manyhands.learn.value_fit import ValueFit, discounted_returns
 
@@ -60,14 +61,21 @@ class NPGArgs:
     """minibatch size of the value fit"""
     vf_lr: float = 1e-3
     """Adam learning rate of the value fit"""
+    vf_weight_decay: float = 0.0
+    """Adam (L2) weight decay of the value fit (mjrl's baseline: 1e-3)"""
+    vf_features: Literal["normalized", "mjrl"] = "normalized"
+    """the value net's input: normalized, the policy's normalized observation and t / horizon; \
+mjrl, clip(obs, -10, 10) / 10 and (t / 1000)^1..4 (mjrl's MLPBaseline)"""
 
     def __post_init__(self) -> None:
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise UserError(f"gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
         if self.step_size <= 0 or self.cg_iters < 1 or self.cg_damping < 0 or self.fisher_subsample < 1:
             raise UserError("step_size, cg_iters and fisher_subsample must be positive, cg_damping non-negative")
-        if self.vf_epochs < 0 or self.vf_batch_size < 1 or self.vf_lr <= 0:
-            raise UserError("vf_epochs must be >= 0, vf_batch_size >= 1 and vf_lr > 0")
+        if self.vf_epochs < 0 or self.vf_batch_size < 1 or self.vf_lr <= 0 or self.vf_weight_decay < 0:
+            raise UserError("vf_epochs must be >= 0, vf_batch_size >= 1, vf_lr > 0 and vf_weight_decay >= 0")
+        if self.vf_features not in VALUE_FEATURES:
+            raise UserError(f"vf_features must be one of {', '.join(VALUE_FEATURES)}, got {self.vf_features!r}")
 
 
 @dataclass
@@ -124,7 +132,8 @@ class NPG:
 
     def __init__(self, policy: GaussianMLPPolicy, value: ValueMLP, args: NPGArgs, horizon: int, seed: int = 0) -> None:
         self.policy, self.args = policy, args
-        self.value_fit = ValueFit(value, horizon, args.gamma, args.vf_epochs, args.vf_batch_size, args.vf_lr, seed)
+        self.value_fit = ValueFit(value, horizon, args.gamma, args.vf_epochs, args.vf_batch_size, args.vf_lr, seed,
+                                  args.vf_weight_decay)
 
     # ---- 1. the batch -------------------------------------------------------
 

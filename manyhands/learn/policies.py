@@ -7,7 +7,8 @@
   state-independent log std per action dimension;
 * :class:`ValueMLP` -- tanh MLP (32, 32) on the normalized observation plus the
   time step, fitted to discounted returns (mjrl's baseline also sees time: our
-  episodes end by a time limit, so the value depends on the time left).
+  episodes end by a time limit, so the value depends on the time left); with
+  ``features="mjrl"`` on mjrl's baseline features instead (:func:`value_features`).
 
 Rollout workers never import torch: :func:`policy_arrays` exports the weights as
 NumPy arrays and :func:`manyhands.learn.sampler.numpy_mean_action` evaluates the
@@ -71,16 +72,30 @@ class GaussianMLPPolicy(nn.Module):
     """pi(a|s) = N(mu(s), diag(exp(log_std))^2) with mu a tanh MLP and a state-independent log std."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...] = (32, 32),
-                 init_log_std: float = INIT_LOG_STD) -> None:
+                 init_log_std: float = INIT_LOG_STD, action_transform: bool = False) -> None:
         super().__init__()
         self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
         self.normalizer = ObsNormalizer(obs_dim)
         self.mean_net = _mlp(obs_dim, self.hidden, act_dim, out_scale=0.01)
         self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
+        self.action_transform = action_transform
+        if action_transform:
+            # mjrl's out_shift / out_scale: mu(s) = net(s) * act_scale + act_shift (set by BC from the demos).
+            self.register_buffer("act_shift", torch.zeros(act_dim))
+            self.register_buffer("act_scale", torch.ones(act_dim))
+
+    def set_action_transform(self, actions: np.ndarray) -> None:
+        """Set the output shift / scale to the mean / std of ``actions`` (mjrl's set_transformations)."""
+        if not self.action_transform:
+            raise ValueError("this policy was built without an action transform")
+        act = torch.as_tensor(np.asarray(actions, dtype=np.float64))
+        self.act_shift.copy_(act.mean(0).float())
+        self.act_scale.copy_(act.std(0, unbiased=False).clamp_min(1e-6).float())
 
     def mean(self, obs: torch.Tensor) -> torch.Tensor:
         """The action mean mu(s)."""
-        return self.mean_net(self.normalizer(obs))
+        out = self.mean_net(self.normalizer(obs))
+        return out * self.act_scale + self.act_shift if self.action_transform else out
 
     def clamped_log_std(self) -> torch.Tensor:
         """The log std (kept >= MIN_LOG_STD by :meth:`floor_log_std_` after every update)."""
@@ -113,22 +128,43 @@ class GaussianMLPPolicy(nn.Module):
         return kl.sum(-1).mean()
 
 
-class ValueMLP(nn.Module):
-    """V(s, t): tanh MLP (32, 32) on the normalized observation and the time fraction t / horizon."""
+VALUE_FEATURES = ("normalized", "mjrl")
+MJRL_TIME_POWERS = 4  # mjrl's baseline sees (t / 1000)^1..4
 
-    def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (32, 32)) -> None:
+
+def value_features(kind: str, normalized_obs: torch.Tensor, obs: torch.Tensor, steps: torch.Tensor,
+                   horizon: int) -> torch.Tensor:
+    """The value net's input: normalized obs and t / horizon, or (mjrl) clip(obs, -10, 10) / 10 and (t / 1000)^1..4."""
+    if kind == "mjrl":
+        frac = steps / 1000.0
+        return torch.cat([obs.clamp(-10.0, 10.0) / 10.0, *(frac.unsqueeze(-1) ** k
+                                                             for k in range(1, MJRL_TIME_POWERS + 1))], -1)
+    return torch.cat([normalized_obs, (steps / horizon).unsqueeze(-1)], -1)
+
+
+class ValueMLP(nn.Module):
+    """V(s, t): tanh MLP (32, 32) on the normalized observation and the time fraction t / horizon (or mjrl's features)."""
+
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (32, 32), features: str = "normalized") -> None:
         super().__init__()
-        self.obs_dim, self.hidden = obs_dim, tuple(hidden)
+        if features not in VALUE_FEATURES:
+            raise ValueError(f"features must be one of {VALUE_FEATURES}, got {features!r}")
+        self.obs_dim, self.hidden, self.features = obs_dim, tuple(hidden), features
         self.normalizer = ObsNormalizer(obs_dim)
-        self.net = _mlp(obs_dim + 1, self.hidden, 1, out_scale=1.0)
+        extra = MJRL_TIME_POWERS if features == "mjrl" else 1
+        self.net = _mlp(obs_dim + extra, self.hidden, 1, out_scale=1.0)
         # Returns are rescaled to O(1) for the fit; the scale is part of the state.
         self.register_buffer("return_scale", torch.ones(()))
         self.register_buffer("scale_fitted", torch.zeros((), dtype=torch.bool))
 
-    def forward(self, obs: torch.Tensor, time_frac: torch.Tensor) -> torch.Tensor:
+    def inputs(self, obs: torch.Tensor, steps: torch.Tensor, horizon: int) -> torch.Tensor:
+        """The network's input for states ``obs`` at time steps ``steps`` (float) of a ``horizon``-step episode."""
+        normalized = self.normalizer(obs) if self.features == "normalized" else obs
+        return value_features(self.features, normalized, obs, steps, horizon)
+
+    def forward(self, obs: torch.Tensor, steps: torch.Tensor, horizon: int) -> torch.Tensor:
         """Predicted discounted return of each state."""
-        x = torch.cat([self.normalizer(obs), time_frac.unsqueeze(-1)], -1)
-        return self.net(x).squeeze(-1) * self.return_scale
+        return self.net(self.inputs(obs, steps, horizon)).squeeze(-1) * self.return_scale
 
 
 def flat_params(module: nn.Module) -> torch.Tensor:
@@ -152,6 +188,8 @@ def policy_arrays(policy: GaussianMLPPolicy) -> dict[str, np.ndarray]:
     """The policy as plain float64 NumPy arrays, for torch-free rollout workers."""
     arrays = {"obs_mean": policy.normalizer.mean, "obs_std": policy.normalizer.std,
               "log_std": policy.clamped_log_std()}
+    if policy.action_transform:
+        arrays.update(act_shift=policy.act_shift, act_scale=policy.act_scale)
     linears = [m for m in policy.mean_net if isinstance(m, nn.Linear)]
     for i, layer in enumerate(linears):
         arrays[f"w{i}"], arrays[f"b{i}"] = layer.weight, layer.bias

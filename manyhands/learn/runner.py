@@ -77,8 +77,9 @@ _TB_GROUP = {"mean_return": "charts", "success_rate": "charts", "std_return": "c
 def build_networks(config: TrainConfig, obs_dim: int, act_dim: int) -> tuple[GaussianMLPPolicy, ValueMLP]:
     """Fresh policy and value networks, initialised from the run's seed."""
     torch.manual_seed(config.seed)
-    return (GaussianMLPPolicy(obs_dim, act_dim, config.hidden, config.init_log_std),
-            ValueMLP(obs_dim, config.hidden))
+    value_hidden = config.hidden if config.value_hidden is None else config.value_hidden
+    return (GaussianMLPPolicy(obs_dim, act_dim, config.hidden, config.init_log_std, config.bc.transforms),
+            ValueMLP(obs_dim, value_hidden, config.algo_args.vf_features))
 
 
 def load_policy(run_dir: Path) -> tuple[TrainConfig, GaussianMLPPolicy]:
@@ -167,7 +168,8 @@ def _make_algo(config: TrainConfig, policy: GaussianMLPPolicy, value: ValueMLP, 
     elif config.algo == "npg":
         algo = NPG(policy, value, args, horizon, config.seed)
     else:
-        return None, ValueFit(value, horizon, args.gamma, args.vf_epochs, args.vf_batch_size, args.vf_lr, config.seed)
+        return None, ValueFit(value, horizon, args.gamma, args.vf_epochs, args.vf_batch_size, args.vf_lr, config.seed,
+                              args.vf_weight_decay)
     return algo, algo.value_fit
 
 

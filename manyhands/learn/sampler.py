@@ -81,6 +81,8 @@ def numpy_mean_action(arrays: dict[str, np.ndarray], obs: np.ndarray) -> np.ndar
         x = x @ arrays[f"w{i}"].T + arrays[f"b{i}"]
         if i < n_layers - 1:
             x = np.tanh(x)
+    if "act_scale" in arrays:  # mjrl's output transform (GaussianMLPPolicy.action_transform)
+        x = x * arrays["act_scale"] + arrays["act_shift"]
     return x
 
 

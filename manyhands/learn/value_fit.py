@@ -3,7 +3,8 @@
 :class:`ValueFit` owns the value network's Adam optimizer (it is part of a
 checkpoint) and does two things: :meth:`ValueFit.predict` gives V along a
 trajectory (GAE's input), :meth:`ValueFit.fit` regresses V on the returns of a
-batch (mjrl's baseline: a few epochs of Adam on minibatches).
+batch (mjrl's baseline: a few epochs of Adam on minibatches, optionally with
+weight decay, ``torch.optim.Adam``'s L2 form, as mjrl's ``MLPBaseline`` uses).
 """
 
 from __future__ import annotations
@@ -37,10 +38,10 @@ class ValueFit:
     """
 
     def __init__(self, value: ValueMLP, horizon: int, gamma: float, epochs: int, batch_size: int, lr: float,
-                 seed: int = 0) -> None:
+                 seed: int = 0, weight_decay: float = 0.0) -> None:
         self.value, self.horizon, self.gamma = value, horizon, gamma
         self.epochs, self.batch_size, self.seed = epochs, batch_size, seed
-        self.optimizer = torch.optim.Adam(value.parameters(), lr=lr)
+        self.optimizer = torch.optim.Adam(value.parameters(), lr=lr, weight_decay=weight_decay)
 
     def predict(self, traj: Trajectory) -> tuple[np.ndarray, float]:
         """V(s_t) along a trajectory, and the bootstrap value after its last step (0 if it terminated)."""
@@ -52,7 +53,7 @@ class ValueFit:
                               dtype=torch.float32)
         t = torch.as_tensor(np.concatenate([np.arange(len(p.obs) + 1) for p in paths]), dtype=torch.float32)
         with torch.no_grad():
-            v = self.value(obs, t / self.horizon).double().numpy()
+            v = self.value(obs, t, self.horizon).double().numpy()
         out, start = [], 0
         for p in paths:
             stop = start + len(p.obs) + 1
@@ -63,7 +64,7 @@ class ValueFit:
     def fit(self, paths: Sequence[Trajectory], iteration: int) -> float:
         """Regress V on discounted returns (Adam, minibatches); returns the mean squared error after."""
         obs = torch.as_tensor(np.concatenate([p.obs for p in paths]), dtype=torch.float32)
-        t = torch.as_tensor(np.concatenate([np.arange(len(p.obs)) for p in paths]), dtype=torch.float32) / self.horizon
+        t = torch.as_tensor(np.concatenate([np.arange(len(p.obs)) for p in paths]), dtype=torch.float32)
         ret = torch.as_tensor(np.concatenate([discounted_returns(p.rewards, self.gamma) for p in paths]),
                               dtype=torch.float32)
         if not bool(self.value.scale_fitted):
@@ -72,7 +73,7 @@ class ValueFit:
             self.value.scale_fitted.fill_(True)
         with torch.no_grad():
             # The network's input is fixed during the fit (a frozen normalizer): built once, not per minibatch.
-            x_all = torch.cat([self.value.normalizer(obs), t.unsqueeze(-1)], -1).numpy()
+            x_all = self.value.inputs(obs, t, self.horizon).numpy()
             # mean(((V - ret) / scale)^2) with V = net * scale is mean((net - ret / scale)^2).
             target_all = (ret / self.value.return_scale).numpy()
         # The minibatch order depends only on (seed, iteration): a resumed run repeats it.
@@ -86,16 +87,17 @@ class ValueFit:
                 adam.step(_mse_gradients(adam.layers, x_all[idx], target_all[idx], adam.grad_views))
         adam.store()
         with torch.no_grad():
-            return float(((self.value(obs, t) - ret) ** 2).mean())
+            return float(((self.value(obs, t, self.horizon) - ret) ** 2).mean())
 
 
 class _NumpyAdam:
-    """``torch.optim.Adam``'s update (no weight decay, no amsgrad) on a flat float32 copy of its parameters."""
+    """``torch.optim.Adam``'s update (L2 weight decay, no amsgrad) on a flat float32 copy of its parameters."""
 
     def __init__(self, optimizer: torch.optim.Adam) -> None:
         group = optimizer.param_groups[0]
-        if len(optimizer.param_groups) != 1 or group["weight_decay"] or group["amsgrad"] or group["maximize"]:
+        if len(optimizer.param_groups) != 1 or group["amsgrad"] or group["maximize"]:
             raise ValueError("only plain Adam on one parameter group is supported")
+        self.weight_decay = float(group["weight_decay"])
         self.optimizer, self.params = optimizer, list(group["params"])
         self.lr, (self.beta1, self.beta2), self.eps = float(group["lr"]), group["betas"], float(group["eps"])
         sizes = [p.numel() for p in self.params]
@@ -119,6 +121,9 @@ class _NumpyAdam:
         """One update with the gradient in ``self.grad`` (torch's formula, its operation order)."""
         self.count += 1
         b1, b2, g, tmp = self.beta1, self.beta2, self.grad, self._tmp
+        if self.weight_decay:  # torch: grad = grad.add(param, alpha=weight_decay)
+            np.multiply(self.flat, np.float32(self.weight_decay), out=tmp)
+            g += tmp
         self.m += (g - self.m) * np.float32(1 - b1)  # torch: exp_avg.lerp_(grad, 1 - beta1)
         self.v *= np.float32(b2)
         np.multiply(g, g, out=tmp)
