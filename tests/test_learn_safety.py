@@ -435,3 +435,22 @@ def test_a_missing_manyhands_module_breaks_the_cli_instead_of_hiding_a_group(mon
     monkeypatch.setattr(cli, "GROUPS", (*cli.GROUPS, cli.Group("manyhands.cli.no_such_group")))
     with pytest.raises(ModuleNotFoundError, match="no_such_group"):
         cli.build_parser()
+
+
+def test_each_group_declares_the_commands_it_registers_and_a_command_imports_only_its_group() -> None:
+    import argparse
+    import importlib
+    import subprocess
+    import sys
+
+    from manyhands.cli import main as cli
+
+    for group in cli.GROUPS:
+        sub = argparse.ArgumentParser().add_subparsers()
+        importlib.import_module(group.module).register(sub)
+        assert tuple(sub.choices) == group.commands, group.module
+    # `hands list` must not pay for torch (the learning groups import it to build their flags).
+    code = ("import sys; from manyhands.cli.main import main; main(['hands', 'list']); "
+            "print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "False"

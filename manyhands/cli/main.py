@@ -12,34 +12,34 @@ from manyhands.errors import UserError
 
 
 class Group(NamedTuple):
-    """A command group: a module with ``register(subparsers)``, and the optional packages it needs."""
+    """A command group: a module with ``register(subparsers)``, its commands, and the optional packages it needs."""
 
     module: str
+    commands: tuple[str, ...] = ()
+    """the top-level commands the module registers (a command line naming one imports only this group)"""
     needs: tuple[str, ...] = ()
     """importable names of optional dependencies (an extra of pyproject.toml)"""
     extra: str = ""
     """the extra that installs them"""
-    commands: str = ""
-    """the commands the group adds (for the note when it is left out)"""
 
 
 # A group whose optional dependency is not installed is left out, with a note in --help
 # saying what to install. Any other import error -- a manyhands module missing or broken,
 # or a required dependency -- is a broken installation and is raised, never hidden.
 GROUPS = (
-    Group("manyhands.cli.hands"),
-    Group("manyhands.cli.envs"),
-    Group("manyhands.cli.models"),
-    Group("manyhands.cli.teleop"),
-    Group("manyhands.cli.perception"),
-    Group("manyhands.cli.demo"),
-    Group("manyhands.cli.translate"),
-    Group("manyhands.cli.serve"),
-    Group("manyhands.cli.retarget"),
-    Group("manyhands.cli.real"),
-    Group("manyhands.cli.learn", ("torch",), "learn", "train, eval, report, ablate"),
-    Group("manyhands.cli.table", ("torch",), "learn", "table"),
-    Group("manyhands.cli.deploy", ("torch",), "learn", "deploy"),
+    Group("manyhands.cli.hands", ("hands",)),
+    Group("manyhands.cli.envs", ("envs",)),
+    Group("manyhands.cli.models", ("models",)),
+    Group("manyhands.cli.teleop", ("teleop", "operator", "replay", "study")),
+    Group("manyhands.cli.perception", ("detect",)),
+    Group("manyhands.cli.demo", ("demo",)),
+    Group("manyhands.cli.translate", ("translate",)),
+    Group("manyhands.cli.serve", ("serve",)),
+    Group("manyhands.cli.retarget", ("retarget",)),
+    Group("manyhands.cli.real", ("real",)),
+    Group("manyhands.cli.learn", ("train", "eval", "report", "ablate"), ("torch",), "learn"),
+    Group("manyhands.cli.table", ("table",), ("torch",), "learn"),
+    Group("manyhands.cli.deploy", ("deploy",), ("torch",), "learn"),
 )
 
 
@@ -48,18 +48,24 @@ def installed(name: str) -> bool:
     return importlib.util.find_spec(name) is not None
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser with every command group whose optional dependencies are installed."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every command group whose optional dependencies are installed.
+
+    Given ``command``, only the group that owns it is imported: the learning groups import
+    torch to build their flags, which would add seconds to the start of every other command.
+    """
+    owners = [group for group in GROUPS if command in group.commands]
     parser = argparse.ArgumentParser(
         prog="manyhands", description="Teleoperate once with your own hand, train many robot hands."
     )
     parser.add_argument("--debug", action="store_true", help="show the traceback of an input error, too")
     subparsers = parser.add_subparsers(dest="command", required=True)
     left_out = []
-    for group in GROUPS:
+    for group in owners or GROUPS:
         absent = [name for name in group.needs if not installed(name)]
         if absent:
-            left_out.append(f"{group.commands} need {', '.join(absent)}: pip install 'manyhands[{group.extra}]'")
+            left_out.append(f"{', '.join(group.commands)} need {', '.join(absent)}: "
+                            f"pip install 'manyhands[{group.extra}]'")
             continue
         importlib.import_module(group.module).register(subparsers)
     if left_out:
@@ -75,7 +81,9 @@ INPUT_ERRORS = (UserError, FileNotFoundError, NotADirectoryError, IsADirectoryEr
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the process exit code."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    command = next((arg for arg in argv if not arg.startswith("-")), None)  # --debug may come first
+    args = build_parser(command).parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except INPUT_ERRORS as exc:
