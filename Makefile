@@ -9,7 +9,7 @@ export MUJOCO_GL ?= egl
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,learn,real]'
+	$(BIN)/pip install --quiet -e '.[test,learn,real,rerun,lerobot,objects]'
 	touch $@
 
 demo: $(BIN)/.installed  ## the main job on the embedded default (no camera, no download)

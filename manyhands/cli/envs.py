@@ -23,7 +23,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("id", help="env id, e.g. manyhands/Relocate-v0 (the manyhands/ prefix may be left out)")
     p.add_argument("--hand", default="customized", help="a name from `manyhands hands list`")
     p.add_argument("--object", help="relocated object (Relocate only)")
-    p.add_argument("--ycb-root", type=Path, help="real YCB meshes from this directory (Relocate, FlipMug)")
+    p.add_argument("--ycb-root", type=Path,
+                   help="real YCB meshes from this directory (Relocate, FlipMug; default $MANYHANDS_YCB_ROOT)")
     p.add_argument("--seed", type=int, default=0, help="reset seed")
     p.add_argument("--out", type=Path, required=True, help="FILE.png (one frame) or FILE.mp4 (a video)")
     p.add_argument("--steps", type=int, default=100, help="video length in control steps")
@@ -73,6 +74,7 @@ def _render(args: argparse.Namespace) -> int:
     from manyhands.files import atomic_output
     from manyhands.sim.registration import make_env
     from manyhands.sim.rendering import check_image_size, choose_gl_backend
+    from manyhands.sim.ycb import ycb_root_option
 
     suffix = args.out.suffix.lower()
     if suffix not in (".png", ".mp4"):
@@ -89,8 +91,9 @@ def _render(args: argparse.Namespace) -> int:
               "render_height": args.height, "render_camera": args.camera}
     if args.object is not None:
         kwargs["object"] = args.object
-    if args.ycb_root is not None:
-        kwargs["ycb_root"] = args.ycb_root
+    ycb_root = ycb_root_option(args.ycb_root, applies=_has_ycb_mesh(args.id, args.object))
+    if ycb_root is not None:
+        kwargs["ycb_root"] = ycb_root
     env = make_env(args.id, **kwargs)
     try:
         env.reset(seed=args.seed)
@@ -111,3 +114,14 @@ def _render(args: argparse.Namespace) -> int:
         env.close()
     print(args.out)
     return 0
+
+
+def _has_ycb_mesh(env_id: str, object_name: str | None) -> bool:
+    """Whether the scene's object has a YCB mesh (so ``$MANYHANDS_YCB_ROOT`` applies)."""
+    from manyhands.sim.objects import OBJECTS
+    from manyhands.sim.registration import env_kwarg_names, resolve_env_id
+
+    resolved = resolve_env_id(env_id)
+    if "ycb_root" not in (env_kwarg_names(resolved) or set()):
+        return False
+    return object_name is None or bool(getattr(OBJECTS.get(object_name), "ycb_id", ""))

@@ -57,7 +57,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     p = subparsers.add_parser("replay", help="re-render a recorded episode from its simulator states")
     p.add_argument("file", type=Path)
-    p.add_argument("--out", type=Path, required=True, help="an .mp4 file")
+    p.add_argument("--out", type=Path, help="an .mp4 file; with --rerun, the folder for the default .rrd name")
+    p.add_argument("--rerun", nargs="?", const="", metavar="FILE.rrd",
+                   help="log the episode to a Rerun recording instead of a video (default name: the episode's, "
+                        "with .rrd, beside it or under --out); pip install 'manyhands[rerun]'")
+    p.add_argument("--translated", type=Path, metavar="DIR",
+                   help="with --rerun: a manyhands translate --out folder; this episode's translated demos "
+                        "are replayed beside it")
     p.add_argument("--camera", default="operator")
     p.add_argument("--width", type=int, default=480, help=f"pixels, {VIDEO_SIZE[0]}..{VIDEO_SIZE[1]}")
     p.add_argument("--height", type=int, default=480, help=f"pixels, {VIDEO_SIZE[0]}..{VIDEO_SIZE[1]}")
@@ -74,19 +80,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _task_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", choices=TASKS, required=True)
-    p.add_argument("--object", help="relocate: tomato_soup_can | potted_meat_can | mustard_bottle")
+    p.add_argument("--object", help="relocate: tomato_soup_can | potted_meat_can | mustard_bottle, "
+                                    "or an object of `manyhands objects list`")
+    p.add_argument("--ycb-root", type=Path,
+                   help="relocate, flip: real meshes from this copy of the YCB object set "
+                        "(default $MANYHANDS_YCB_ROOT; without either, the primitive shapes)")
     p.add_argument("--hand", default="customized",
                    help="customized (the operator's own hand, no retargeting) or a specified hand "
                         "(allegro, svh, adroit, ...: online retargeting, the paper's baseline)")
 
 
-def _make_env(task: str, object_name: str | None, shape, render: bool, hand: str = "customized"):
+def _make_env(task: str, object_name: str | None, shape, render: bool, hand: str = "customized",
+              ycb_root: Path | None = None):
     import gymnasium as gym
 
     import manyhands  # noqa: F401  (registers the envs)
+    from manyhands.sim.objects import OBJECTS
+    from manyhands.sim.ycb import ycb_root_option
     from manyhands.teleop.tasks import env_id_and_kwargs
 
     env_id, kwargs = env_id_and_kwargs(task, object_name)
+    has_ycb_mesh = task == "flip" or (task == "relocate" and bool(getattr(OBJECTS.get(kwargs["object"]), "ycb_id", "")))
+    ycb_root = ycb_root_option(ycb_root, applies=has_ycb_mesh)
+    if ycb_root is not None:
+        if task == "door":
+            raise UserError("--ycb-root applies to the relocate and flip tasks, not door")
+        kwargs["ycb_root"] = str(ycb_root.resolve())  # recorded with the episodes, so translate finds it
     hand_kwargs = {"shape": shape} if hand == "customized" else {}
     env = gym.make(env_id, hand=hand, hand_kwargs=hand_kwargs, **kwargs,
                    render_mode="rgb_array" if render else None)
@@ -105,11 +124,13 @@ def _calibrated_session(args: argparse.Namespace, source, run, detector=None, si
     from manyhands.hand.shape import HandShape
     from manyhands.teleop.session import TeleopSession
 
-    env, env_id, kwargs = _make_env(args.task, args.object, HandShape(), render=render, hand=args.hand)
+    env, env_id, kwargs = _make_env(args.task, args.object, HandShape(), render=render, hand=args.hand,
+                                    ycb_root=args.ycb_root)
     probe = TeleopSession(env, source, detector=detector, sink=sink, config=config, env_id=env_id, env_kwargs=kwargs)
     calibration = probe.calibrate()
     env.close()
-    env, env_id, kwargs = _make_env(args.task, args.object, calibration.shape, render=render, hand=args.hand)
+    env, env_id, kwargs = _make_env(args.task, args.object, calibration.shape, render=render, hand=args.hand,
+                                    ycb_root=args.ycb_root)
     session = TeleopSession(env, source, detector=detector, out_dir=args.out, sink=sink, config=config,
                             calibration=calibration, env_id=env_id, env_kwargs=kwargs, run=run)
     run.write_file("calibration", "calibration.json", calibration.save)
@@ -277,6 +298,12 @@ def _record_teleop(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from manyhands.data.recording import read_episode
 
+    if args.rerun is not None:
+        return _replay_rerun(args)
+    if args.translated is not None:
+        raise UserError("--translated goes with --rerun")
+    if args.out is None:
+        raise UserError("replay needs --out FILE.mp4, or --rerun [FILE.rrd]")
     for name in ("width", "height"):
         value = getattr(args, name)
         if not VIDEO_SIZE[0] <= value <= VIDEO_SIZE[1]:
@@ -288,6 +315,25 @@ def _replay(args: argparse.Namespace) -> int:
         frames = _render_replay(episode, args)
     print(json.dumps({"file": str(args.file), "frames": frames, "video": str(args.out),
                       "success": episode.success}))
+    return 0
+
+
+def _replay_rerun(args: argparse.Namespace) -> int:
+    """``replay --rerun``: the episode, and its translated demos, as a Rerun recording (.rrd)."""
+    try:
+        import rerun  # noqa: F401  (optional: only this flag needs it)
+    except ImportError:
+        raise UserError("--rerun needs rerun-sdk: pip install 'manyhands[rerun]'") from None
+    from manyhands.teleop.rerun_log import log_episode, rrd_target
+
+    if args.rerun and args.out is not None:
+        raise UserError("give --rerun FILE.rrd or --out FOLDER, not both")
+    if args.out is not None and args.out.suffix == ".mp4":
+        raise UserError(f"--out {args.out}: with --rerun, --out is the folder for the .rrd")
+    target = rrd_target(args.file, args.rerun, args.out)
+    with removed_if_left_empty(target.parent):
+        summary = log_episode(args.file, target, args.translated)
+    print(json.dumps({"file": str(args.file), **summary.to_dict()}))
     return 0
 
 

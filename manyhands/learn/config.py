@@ -106,7 +106,7 @@ class TrainConfig:
     out: Path
     """run directory"""
     demos: str | None = None
-    """demonstrations: a Minari dataset id, or an .npz or .h5 of observations and actions (dapg and bc need them)"""
+    """demonstrations: a Minari dataset id, an .npz or .h5 of observations and actions, or lerobot:DIR (dapg and bc need them)"""
     num_demos: int | None = None
     """use only the first N demo episodes (none: all)"""
     seed: int = 0

@@ -8,7 +8,10 @@ Accepted sources (:func:`load_demos`):
   either ``episode_lengths`` (E,) or ``episode_starts`` (N,) booleans; without them
   the whole file is one episode (loaded with ``allow_pickle=False``);
 * ``*.h5`` / ``*.hdf5``: the same datasets at the root, or one group per episode
-  holding ``observations`` and ``actions`` (groups sorted by name).
+  holding ``observations`` and ``actions`` (groups sorted by name);
+* ``lerobot:DIR``: a LeRobotDataset v3.0 folder (``manyhands export lerobot``), its
+  ``observation.vector`` (else ``observation.state``) and ``action`` features
+  (:func:`manyhands.data.lerobot_import.load_demos`; needs the ``lerobot`` extra).
 
 Observations one longer than the actions (Minari stores the final state) are cut
 to the actions' length. :func:`check_spaces` refuses demos whose shapes do not
@@ -24,6 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from manyhands.errors import UserError
+
+LEROBOT_PREFIX = "lerobot:"
 
 
 @dataclass
@@ -125,10 +130,25 @@ def _load_minari(dataset_id: str) -> list[tuple[np.ndarray, np.ndarray]]:
     return episodes
 
 
+def _load_lerobot(folder: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Episodes of a LeRobotDataset folder."""
+    import importlib.util
+
+    from manyhands.data.lerobot_import import load_demos as lerobot_demos
+
+    if importlib.util.find_spec("pyarrow") is None:
+        raise UserError(f"--demos {LEROBOT_PREFIX}{folder} needs pyarrow: pip install 'manyhands[lerobot]'")
+    if not folder:
+        raise UserError(f"--demos {LEROBOT_PREFIX}DIR: give the dataset folder after the prefix")
+    return [_episode(obs, actions) for obs, actions in lerobot_demos(folder)]
+
+
 def load_demos(source: str | Path, num: int | None = None) -> Demos:
     """Load demonstrations from a file or a local Minari dataset id; the first ``num`` episodes if given."""
     path = Path(source)
-    if path.suffix in (".npz", ".h5", ".hdf5"):
+    if str(source).startswith(LEROBOT_PREFIX):
+        episodes = _load_lerobot(str(source)[len(LEROBOT_PREFIX):])
+    elif path.suffix in (".npz", ".h5", ".hdf5"):
         if not path.is_file():
             raise UserError(f"--demos {path}: no such file")
         try:

@@ -9,10 +9,16 @@ primitive mug, :mod:`manyhands.sim.objects`, to hook a finger inside it).
 
 Like the primitives, the object's body frame is put at the centre of the mesh's
 bounding box, and the object weighs its real YCB mass.
+
+Where the YCB set lives is the env option ``ycb_root``; the command line takes
+it as ``--ycb-root`` or from ``$MANYHANDS_YCB_ROOT`` (:func:`ycb_root_option`).
+Without either the primitives are used, and nothing is ever downloaded. A mesh
+in other units than metres is refused (its size is checked against the object's).
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import mujoco
@@ -24,6 +30,14 @@ from manyhands.sim.objects import OBJECT_CONDIM, OBJECT_FRICTION, OBJECTS, VISUA
 YCB_VARIANTS: tuple[str, ...] = ("google_16k", "tsdf", "poisson")
 MESH_FILE = "textured.obj"
 TEXTURE_FILE = "texture_map.png"
+YCB_ROOT_ENV = "MANYHANDS_YCB_ROOT"
+# A scan's bounding box may differ from the published size (a label, a lid); by more than
+# this factor the mesh is in other units (millimetres) or is another object.
+SIZE_TOLERANCE = 1.5
+
+
+class YcbMeshNotFound(UserError, FileNotFoundError):
+    """The YCB folder lacks an object's mesh (a ``UserError``, and a ``FileNotFoundError`` for lookups)."""
 
 
 def find_ycb_mesh(root: str | Path, object_id: str, variants: tuple[str, ...] = YCB_VARIANTS) -> Path:
@@ -35,16 +49,50 @@ def find_ycb_mesh(root: str | Path, object_id: str, variants: tuple[str, ...] = 
         if path.is_file():
             return path
         tried.append(str(path))
-    raise FileNotFoundError(f"no YCB mesh for {object_id!r}; looked for: {', '.join(tried)}")
+    raise YcbMeshNotFound(f"no YCB mesh for {object_id!r}; looked for: {', '.join(tried)}")
+
+
+def check_ycb_root(root: str | Path, object_id: str) -> Path:
+    """``root`` as a Path, once it is a folder holding ``object_id``'s mesh (else one line saying what is missing)."""
+    if not isinstance(root, str | Path) or not str(root):
+        raise UserError(f"ycb_root must be a folder path, got {root!r}")
+    path = Path(root).expanduser()
+    if not path.is_dir():
+        raise UserError(f"ycb_root {path} is not a folder (the YCB object set, e.g. "
+                        f"{path / object_id / YCB_VARIANTS[0] / MESH_FILE})")
+    find_ycb_mesh(path, object_id)
+    return path
+
+
+def ycb_root_option(flag: str | Path | None, applies: bool) -> Path | None:
+    """The YCB folder a command uses: ``--ycb-root``, else ``$MANYHANDS_YCB_ROOT`` where it ``applies``.
+
+    The variable is a standing default, so it is left out where the object has no
+    YCB mesh (an added or a novel object, a door); a flag given there is passed on,
+    for the env to refuse.
+    """
+    if flag is not None:
+        return Path(flag)
+    value = os.environ.get(YCB_ROOT_ENV, "").strip()
+    if not value or not applies:
+        return None
+    path = Path(value).expanduser()
+    if not path.is_dir():
+        raise UserError(f"${YCB_ROOT_ENV}={value} is not a folder (the YCB object set)")
+    return path
 
 
 def read_obj_vertices(path: str | Path) -> np.ndarray:
     """The vertex positions ``(N, 3)`` of a Wavefront OBJ file (only ``v`` lines are read)."""
     vertices = []
     with open(path, encoding="utf-8", errors="replace") as f:
-        for line in f:
+        for number, line in enumerate(f, 1):
             if line.startswith("v "):
-                vertices.append([float(x) for x in line.split()[1:4]])
+                try:
+                    x, y, z = (float(v) for v in line.split()[1:4])
+                except ValueError:
+                    raise UserError(f"{path}:{number}: a vertex needs 3 numbers, got {line.strip()[:80]!r}") from None
+                vertices.append([x, y, z])
     if len(vertices) < 4:
         raise UserError(f"{path}: a mesh needs at least 4 vertices, found {len(vertices)}")
     return np.asarray(vertices, dtype=float)
@@ -76,6 +124,10 @@ def add_ycb_mesh_geoms(
     info = OBJECTS[name]
     path = find_ycb_mesh(root, info.ycb_id)
     lower, upper = mesh_bounds(path)
+    ratio = float((upper - lower).max() / max(info.size))
+    if not 1.0 / SIZE_TOLERANCE <= ratio <= SIZE_TOLERANCE:
+        raise UserError(f"{path}: the mesh is {1000 * (upper - lower).max():.4g} mm across, {name} is "
+                        f"{1000 * max(info.size):.0f} mm: YCB meshes are in metres")
     centre = 0.5 * (lower + upper)
     mesh_name = f"ycb_{name}"
     if spec.mesh(mesh_name) is None:

@@ -20,8 +20,20 @@ def env_id_and_kwargs(task: str, object_name: str | None = None) -> tuple[str, d
     kwargs: dict = {}
     if task == "relocate":
         kwargs["object"] = object_name or RELOCATE_OBJECTS[0]
-        if kwargs["object"] in BOX_OBJECTS:
+        if kwargs["object"] in BOX_OBJECTS or _added_box(kwargs["object"]):
             kwargs["object_yaw_range"] = math.pi
     elif object_name is not None:
         raise UserError(f"--object applies to the relocate task only, not {task!r}")
     return ENV_IDS[task], kwargs
+
+
+def _added_box(name: str) -> bool:
+    """Whether ``name`` is a box-like object added from a mesh (it comes at a random yaw, as the YCB boxes do)."""
+    from manyhands.sim.objects import NOVEL_OBJECTS, OBJECTS
+
+    if name in OBJECTS:
+        return False
+    from manyhands.sim.object_library import load_object
+    from manyhands.teleop.scripts.relocate import default_grasp
+
+    return default_grasp(load_object(name, builtin=RELOCATE_OBJECTS + NOVEL_OBJECTS).size).box

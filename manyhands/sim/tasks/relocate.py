@@ -13,9 +13,11 @@ from manyhands.errors import UserError
 from manyhands.geometry import quat_mul
 from manyhands.robots.base import RobotHand
 from manyhands.sim.env import ManyHandsEnv
+from manyhands.sim.mesh_objects import add_free_mesh_object, add_mesh_marker
+from manyhands.sim.object_library import load_object
 from manyhands.sim.objects import NOVEL_OBJECTS, OBJECTS, RELOCATE_OBJECTS, add_free_object, add_marker
 from manyhands.sim.scene import yaw_quat
-from manyhands.sim.ycb import add_ycb_mesh_geoms
+from manyhands.sim.ycb import add_ycb_mesh_geoms, check_ycb_root
 
 OBJECT_XY_RANGE = 0.10  # object start xy ~ U(-0.1, 0.1) m
 TARGET_XY_RANGE = 0.20  # target xy ~ U(-0.2, 0.2) m
@@ -102,13 +104,13 @@ class RelocateEnv(ManyHandsEnv):
     ## Arguments
     | argument | default | meaning |
     |---|---|---|
-    | object | "tomato_soup_can" | "tomato_soup_can", "potted_meat_can" or "mustard_bottle"; for evaluation only, a novel object (``NOVEL_OBJECTS``: "novel_box", "novel_sphere", "novel_bottle", "novel_cylinder", "novel_hex_frustum") |
+    | object | "tomato_soup_can" | "tomato_soup_can", "potted_meat_can" or "mustard_bottle"; for evaluation only, a novel object (``NOVEL_OBJECTS``: "novel_box", "novel_sphere", "novel_bottle", "novel_cylinder", "novel_hex_frustum"); or an object added from a mesh (``manyhands objects add``, :mod:`~manyhands.sim.object_library`) |
     | ycb_root | None | a directory in the official YCB layout: use the real mesh instead of primitives |
     | object_yaw_range | 0.0 | half-width of the object's random start yaw (rad) |
     | others | | shared, see :class:`~manyhands.sim.env.ManyHandsEnv` |
 
     ## Version history
-    * v0: first release.
+    * v0: first release; objects added from meshes accepted (their names never meant anything before).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 40}
@@ -127,18 +129,24 @@ class RelocateEnv(ManyHandsEnv):
         object_yaw_range: float = 0.0,
         **kwargs,
     ) -> None:
-        if object not in RELOCATE_OBJECTS + NOVEL_OBJECTS:
-            raise UserError(f"object must be one of {', '.join(RELOCATE_OBJECTS + NOVEL_OBJECTS)}, got {object!r}")
-        if ycb_root is not None and object in NOVEL_OBJECTS:
+        builtin = RELOCATE_OBJECTS + NOVEL_OBJECTS
+        # Any other name is an object added from a mesh (manyhands objects add); an unknown one lists both kinds.
+        self.mesh_object = None if object in builtin else load_object(object, builtin=builtin)
+        if ycb_root is not None and object not in RELOCATE_OBJECTS:
             raise UserError(f"object {object!r} is not a YCB object: it has no mesh under ycb_root")
         self.object_name = object
-        self.ycb_root = None if ycb_root is None else Path(ycb_root)
+        self.object_info = OBJECTS[object] if self.mesh_object is None else self.mesh_object.info()
+        self.ycb_root = None if ycb_root is None else check_ycb_root(ycb_root, OBJECTS[object].ycb_id)
         self.object_yaw_range = float(object_yaw_range)
         super().__init__(hand, **kwargs)
 
     def _build_task(self, spec: mujoco.MjSpec) -> None:
         world = spec.worldbody
-        if self.ycb_root is None:
+        if self.mesh_object is not None:
+            add_free_mesh_object(spec, self.mesh_object)
+            add_mesh_marker(spec, self.mesh_object)
+            self._object_height = self.mesh_object.size[2]
+        elif self.ycb_root is None:
             add_free_object(spec, self.object_name)
             add_marker(spec, self.object_name)
             self._object_height = OBJECTS[self.object_name].size[2]

@@ -46,6 +46,15 @@ GRASPS: dict[str, GraspParams] = {
     "mustard_bottle": GraspParams(box=True, distal=0.062, gap=0.002, wrist_height=0.08),
 }
 
+BOX_ASPECT = 1.3  # a footprint this much longer than wide is grasped like a box, across its thin side
+
+
+def default_grasp(size: tuple[float, float, float]) -> GraspParams:
+    """The grasp of an object with no entry in :data:`GRASPS`: the soup can's, across the thin side if box-like."""
+    long, short = max(size[0], size[1]), min(size[0], size[1])
+    return GraspParams(box=long >= BOX_ASPECT * short)
+
+
 # Phase timing (s): minimum durations; reach and approach also wait for the wrist to arrive.
 T_REACH = 1.0
 T_APPROACH = 0.75
@@ -80,8 +89,9 @@ class RelocateScript(SmoothScript):
     def setup(self, env, rng: np.random.Generator) -> None:
         """Choose the grasp from the object's pose; sample human variation in timing."""
         name = self.object_name or getattr(env, "object_name", "tomato_soup_can")
-        self.info = OBJECTS[name]
-        self.params = GRASPS[name]
+        # An object added from a mesh is known to the env only; it is held like the built-in of its shape.
+        self.info = OBJECTS.get(name) or env.object_info
+        self.params = GRASPS.get(name) or default_grasp(self.info.size)
         self.rest_z = float(env.object_pose()[0][2])
         self._advance("reach", 0.0)
         # Human variation: a slower or quicker reach, a slightly different lift.
