@@ -18,8 +18,15 @@ warm start follow the paper instead of mjrl's code, :class:`~manyhands.learn.dap
 and :class:`~manyhands.learn.bc.BCArgs` say so and offer mjrl's choice as an option.
 
 The Fisher matrix is the Hessian of the mean KL between the old and the new
-policy at the old parameters (the exact Fisher of a Gaussian policy, computed by
-double back-propagation, never formed).
+policy at the old parameters, never formed. For the Gaussian MLP policy it is
+known in closed form: at the old parameters the KL's terms in (mu_old - mu)
+vanish, which leaves ``F = J^T diag(1/sigma^2) J / N`` over the mean's parameters
+(J the Jacobian of the N means) and ``2 I`` over the log stds, with no cross
+terms. :func:`mlp_fisher_operator` computes ``F v`` so, a forward-mode product
+``J v`` through the tanh MLP and one reverse pass for ``J^T u`` (a third of the
+time of back-propagating twice through the KL's gradient);
+:meth:`NPG.kl_hessian_operator`, the Hessian of the KL by double
+back-propagation, serves any other policy (and checks the closed form in the tests).
 """
 
 from __future__ import annotations
@@ -30,13 +37,14 @@ from typing import Literal
 
 import numpy as np
 import torch
+from torch import nn
 
 from manyhands.errors import UserError
 from manyhands.learn.policies import VALUE_FEATURES, GaussianMLPPolicy, ValueMLP, flat_params, set_flat_params
 from manyhands.learn.sampler import Trajectory
 from manyhands.learn.value_fit import ValueFit, discounted_returns
 
-__all__ = ["NPG", "NPGArgs", "PolicyBatch", "conjugate_gradient", "discounted_returns", "gae"]
+__all__ = ["NPG", "NPGArgs", "PolicyBatch", "conjugate_gradient", "discounted_returns", "gae", "mlp_fisher_operator"]
 
 
 @dataclass
@@ -127,6 +135,92 @@ def conjugate_gradient(matvec: Callable[[torch.Tensor], torch.Tensor], b: torch.
     return x
 
 
+def mlp_fisher_operator(policy: GaussianMLPPolicy, obs: torch.Tensor,
+                        damping: float) -> Callable[[torch.Tensor], torch.Tensor] | None:
+    """v -> (F + damping I) v in closed form for a Gaussian policy whose mean is a Linear / Tanh chain; else None.
+
+    ``F = J^T diag(1/sigma^2) J / N`` on the mean's parameters (J: the Jacobian
+    of the N means ``mu(obs)``, through the output scale of an action transform)
+    and ``2 I`` on the log stds: the Hessian of the mean KL(pi_old || pi) at the
+    old parameters. Each product is a forward-mode pass for ``J v`` and a reverse
+    pass for ``J^T u`` over activations computed once, here. None when the policy
+    is not of that form (another module in the mean, a clamped log std, other
+    trainable parameters): the caller then takes the KL's Hessian.
+    """
+    net = getattr(policy, "mean_net", None)
+    if not isinstance(policy, GaussianMLPPolicy) or not isinstance(net, nn.Sequential):
+        return None
+    modules = list(net)
+    if not all(isinstance(mod, (nn.Linear, nn.Tanh)) for mod in modules) or policy.clamped_log_std() is not policy.log_std:
+        return None
+    params = [p for p in policy.parameters() if p.requires_grad]
+    linear = [mod for mod in modules if isinstance(mod, nn.Linear)]
+    known = {id(policy.log_std)} | {id(t) for mod in linear for t in (mod.weight, mod.bias) if t is not None}
+    if not all(id(p) in known for p in params):
+        return None
+    slot = {id(p): k for k, p in enumerate(params)}
+    sizes = [p.numel() for p in params]
+    with torch.no_grad():
+        # The activations: each Linear's input, each Tanh's derivative 1 - y^2.
+        x = policy.normalizer(obs)
+        chain: list[tuple[nn.Module, torch.Tensor]] = []
+        for mod in modules:
+            y = mod(x)
+            chain.append((mod, x if isinstance(mod, nn.Linear) else 1.0 - y * y))
+            x = y
+        # Output weight of J^T diag(.) J / N: 1 / sigma^2, times the output scale squared (mu = net * scale + shift).
+        weight = torch.exp(-2.0 * policy.log_std) / x.shape[0]
+        if policy.action_transform:
+            weight = weight * policy.act_scale * policy.act_scale
+    ls_slot = slot.get(id(policy.log_std))
+
+    def product(vector: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            pieces = [piece.view_as(p) for piece, p in zip(vector.split(sizes), params)]
+
+            def tangent(t: torch.Tensor | None) -> torch.Tensor | None:
+                k = None if t is None else slot.get(id(t))
+                return None if k is None else pieces[k]
+
+            # J v: forward mode through the chain (the input has no tangent); addmm fuses each bias.
+            d = None
+            for mod, saved in chain:
+                if isinstance(mod, nn.Tanh):
+                    if d is not None:
+                        d.mul_(saved)
+                    continue
+                dw, db = tangent(mod.weight), tangent(mod.bias)
+                z = None
+                if dw is not None:
+                    z = saved @ dw.T if db is None else torch.addmm(db, saved, dw.T)
+                elif db is not None:
+                    z = db.expand(saved.shape[0], -1).clone()
+                if d is not None:
+                    z = d @ mod.weight.T if z is None else z.addmm_(d, mod.weight.T)
+                d = z
+            out = [torch.zeros_like(p) for p in params]
+            if d is not None:
+                # J^T u, u = diag(weight) J v: reverse mode through the same chain.
+                g = d.mul_(weight)
+                first = next(k for k, (mod, _) in enumerate(chain) if isinstance(mod, nn.Linear))
+                for k in range(len(chain) - 1, first - 1, -1):
+                    mod, saved = chain[k]
+                    if isinstance(mod, nn.Tanh):
+                        g = g * saved
+                        continue
+                    if id(mod.weight) in slot:
+                        out[slot[id(mod.weight)]] = g.T @ saved
+                    if mod.bias is not None and id(mod.bias) in slot:
+                        out[slot[id(mod.bias)]] = g.sum(0)
+                    if k > first:
+                        g = g @ mod.weight
+            if ls_slot is not None:
+                out[ls_slot] = 2.0 * pieces[ls_slot]
+            return torch.cat([o.reshape(-1) for o in out]) + damping * vector
+
+    return product
+
+
 class NPG:
     """Natural policy gradient on a Gaussian MLP policy with a learned value baseline."""
 
@@ -171,10 +265,21 @@ class NPG:
     def fisher_operator(self, obs: torch.Tensor, mean: torch.Tensor | None = None) -> Callable[[torch.Tensor], torch.Tensor]:
         """v -> (F + damping I) v, F the Hessian of the mean KL(pi_old || pi) at the current parameters.
 
+        In closed form (:func:`mlp_fisher_operator`) for the Gaussian MLP policy, else
+        :meth:`kl_hessian_operator` (``mean``: the policy's mean on ``obs`` with its
+        graph, which that one can reuse). The states are every ``fisher_subsample``-th of ``obs``.
+        """
+        k = self.args.fisher_subsample
+        closed = mlp_fisher_operator(self.policy, obs[::k] if k != 1 else obs, self.args.cg_damping)
+        return closed if closed is not None else self.kl_hessian_operator(obs, mean)
+
+    def kl_hessian_operator(self, obs: torch.Tensor,
+                            mean: torch.Tensor | None = None) -> Callable[[torch.Tensor], torch.Tensor]:
+        """:meth:`fisher_operator` by double back-propagation through the KL, for any policy.
+
         The KL's gradient graph is built once; each product is then one backward
-        pass through it (CG calls this 10 times per update). ``mean``: the policy's
-        mean on ``obs`` with its graph, when the caller has it (with
-        ``fisher_subsample`` 1), which saves a forward pass.
+        pass through it. ``mean``: the policy's mean on ``obs`` with its graph, when
+        the caller has it (with ``fisher_subsample`` 1), which saves a forward pass.
         """
         params = [p for p in self.policy.parameters() if p.requires_grad]
         log_std = self.policy.clamped_log_std()
@@ -206,9 +311,13 @@ class NPG:
         old_logp_extra = (None if extra_mean is None
                           else self.policy.log_prob_of_mean(extra_mean.detach(), old_log_std, batch.extra_actions))
         surr = self._surrogate_of(batch, mean, extra_mean, old_logp, old_logp_extra)
-        reuse = self.args.fisher_subsample == 1
+        k = self.args.fisher_subsample
+        fisher = mlp_fisher_operator(self.policy, batch.obs[::k] if k != 1 else batch.obs, self.args.cg_damping)
+        # Only the KL's Hessian reuses the forward pass's graph (and so needs it kept).
+        reuse = fisher is None and k == 1
         grad = torch.cat([g.reshape(-1) for g in torch.autograd.grad(surr, params, retain_graph=reuse)])
-        fisher = self.fisher_operator(batch.obs, mean if reuse else None)
+        if fisher is None:
+            fisher = self.kl_hessian_operator(batch.obs, mean if reuse else None)
         direction = conjugate_gradient(fisher, grad, self.args.cg_iters)
         old_params = flat_params(self.policy)
         stats = self._apply_step(batch, old_params, grad, direction, fisher, old_logp, old_logp_extra)

@@ -6,9 +6,10 @@ rollouts do not depend on how the trajectories are split among workers (1 or 16
 local processes, or Ray) -- only on (seed, iteration, index) and ``envs_per_worker``.
 
 Speed: each worker steps ``envs_per_worker`` envs in lockstep (:func:`rollout_batch`)
-with one policy evaluation per step for all of them, and steps a Gymnasium env past
-wrappers that change no number (``TimeLimit``, ``OrderEnforcing``,
-``PassiveEnvChecker``; the time limit is kept here). Episodes run in fixed groups of
+with one policy evaluation and one array operation per step for all of them, steps a
+Gymnasium env past wrappers that change no number (``TimeLimit``, ``OrderEnforcing``,
+``PassiveEnvChecker``; the time limit is kept here), and steps manyhands task envs in
+phases (:func:`manyhands.sim.env.step_batch`: the same numbers, a third less of the envs' own work). Episodes run in fixed groups of
 ``envs_per_worker`` consecutive indices and workers get whole groups, because a row
 of a matrix product can depend on how many rows it has: so the numbers depend on
 ``envs_per_worker`` (it is part of a run's config) but not on ``workers``.
@@ -37,6 +38,7 @@ from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
 
 from manyhands.errors import UserError
 from manyhands.learn.envs import EnvSpec
+from manyhands.sim.env import ManyHandsEnv, step_batch
 
 # Seed streams: training rollouts and evaluation episodes never share noise.
 TRAIN_STREAM = 0
@@ -75,15 +77,34 @@ class Trajectory:
 
 def numpy_mean_action(arrays: dict[str, np.ndarray], obs: np.ndarray) -> np.ndarray:
     """mu(s) from ``policy_arrays`` (the same function as ``GaussianMLPPolicy.mean``)."""
-    x = np.clip((obs - arrays["obs_mean"]) / arrays["obs_std"], -10.0, 10.0)
-    n_layers = sum(1 for k in arrays if k.startswith("w"))
-    for i in range(n_layers):
-        x = x @ arrays[f"w{i}"].T + arrays[f"b{i}"]
-        if i < n_layers - 1:
-            x = np.tanh(x)
-    if "act_scale" in arrays:  # mjrl's output transform (GaussianMLPPolicy.action_transform)
-        x = x * arrays["act_scale"] + arrays["act_shift"]
-    return x
+    return _MeanAction(arrays)(obs)
+
+
+_MINUS_TEN, _TEN = np.array(-10.0), np.array(10.0)
+
+
+class _MeanAction:
+    """:func:`numpy_mean_action` with the arrays looked up once (a rollout evaluates it every step)."""
+
+    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
+        self.obs_mean, self.obs_std = arrays["obs_mean"], arrays["obs_std"]
+        n_layers = sum(1 for k in arrays if k.startswith("w"))
+        self.layers = [(arrays[f"w{i}"].T, arrays[f"b{i}"]) for i in range(n_layers)]
+        # mjrl's output transform (GaussianMLPPolicy.action_transform)
+        self.transform = (arrays["act_scale"], arrays["act_shift"]) if "act_scale" in arrays else None
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """mu(obs)."""
+        # np.clip(., -10, 10) as two ufuncs on 0-d bounds (the same numbers, without np.clip's Python layer)
+        x = np.minimum(np.maximum((obs - self.obs_mean) / self.obs_std, _MINUS_TEN), _TEN)
+        last = len(self.layers) - 1
+        for i, (w_t, b) in enumerate(self.layers):
+            x = x @ w_t + b
+            if i < last:
+                x = np.tanh(x)
+        if self.transform is not None:
+            x = x * self.transform[0] + self.transform[1]
+        return x
 
 
 def trajectory_seed(seed: int, stream: int, iteration: int, index: int) -> np.random.SeedSequence:
@@ -135,7 +156,11 @@ def rollout_batch(envs: Sequence[Any], arrays: dict[str, np.ndarray], seqs: Sequ
     space = envs[0].action_space
     low, high, act_dtype = space.low, space.high, space.dtype
     std = np.exp(arrays["log_std"])
+    mean_action = _MeanAction(arrays)
     limits = {limit for _, limit in targets}
+    # manyhands task envs (their own step) are stepped in phases across the group: the same numbers, faster.
+    batched = (len({id(t) for t, _ in targets}) == n
+               and all(isinstance(t, ManyHandsEnv) and type(t).step is ManyHandsEnv.step for t, _ in targets))
     horizon = limits.pop() if len(limits) == 1 and None not in limits else None
     rngs, noise, seeds, obs_now = [], [], [], []
     for (target, _), seq in zip(targets, seqs):
@@ -147,30 +172,46 @@ def rollout_batch(envs: Sequence[Any], arrays: dict[str, np.ndarray], seqs: Sequ
         seeds.append(env_seed)
         obs_now.append(np.asarray(obs, dtype=np.float64).ravel())
     x = np.stack(obs_now)
-    observations: list[list[np.ndarray]] = [[] for _ in range(n)]
-    actions: list[list[np.ndarray]] = [[] for _ in range(n)]
+    # The noise of step t for all episodes at once (n, act_dim): one array operation per step for all rows.
+    noise_by_step = None if deterministic or horizon is None else np.stack(noise, axis=1)
+    # Per step, all rows: the states the actions were taken in, and the actions (finished rows too: unused).
+    observations: list[np.ndarray] = []
+    actions: list[np.ndarray] = []
     rewards: list[list[float]] = [[] for _ in range(n)]
     done, terminated, info_last = [False] * n, [False] * n, [{} for _ in range(n)]
     t = 0
     while not all(done):
-        mean = numpy_mean_action(arrays, x)
-        for k in range(n):
-            if done[k]:
-                continue
-            action = mean[k]
-            if not deterministic:
-                action = action + std * (noise[k][t] if noise[k] is not None else rngs[k].standard_normal(action.shape))
-            observations[k].append(x[k].copy())
-            actions[k].append(action)
-            target, limit = targets[k]
-            obs, reward, term, trunc, info = target.step(np.clip(action, low, high).astype(act_dtype))
+        mean = mean_action(x)
+        if deterministic:
+            action = mean
+        elif noise_by_step is not None:
+            action = mean + std * noise_by_step[t]
+        else:  # per-step draws, only for the episodes still running (their order is the numbers')
+            action = mean.copy()
+            for k in range(n):
+                if not done[k]:
+                    action[k] = mean[k] + std * rngs[k].standard_normal(mean.shape[1])
+        observations.append(x.copy())
+        actions.append(action)
+        clipped = np.minimum(np.maximum(action, low), high).astype(act_dtype)  # np.clip's numbers
+        running = [k for k in range(n) if not done[k]]
+        if batched:
+            results = step_batch([targets[k][0] for k in running], [clipped[k] for k in running])
+        else:
+            results = [targets[k][0].step(clipped[k]) for k in running]
+        for k, (obs, reward, term, trunc, info) in zip(running, results):
+            limit = targets[k][1]
             rewards[k].append(float(reward))
-            x[k] = np.asarray(obs, dtype=np.float64).ravel()
+            if type(obs) is np.ndarray and obs.ndim == 1:
+                x[k] = obs  # cast to float64 by the assignment
+            else:
+                x[k] = np.asarray(obs, dtype=np.float64).ravel()
             if term or trunc or (limit is not None and t + 1 >= limit):
                 done[k], terminated[k], info_last[k] = True, bool(term), info
         t += 1
+    obs_all, act_all = np.stack(observations), np.stack(actions)  # (T, n, dim)
     return [Trajectory(
-        obs=np.asarray(observations[k], dtype=np.float32), actions=np.asarray(actions[k], dtype=np.float32),
+        obs=obs_all[:len(rewards[k]), k].astype(np.float32), actions=act_all[:len(rewards[k]), k].astype(np.float32),
         rewards=np.asarray(rewards[k], dtype=np.float64), last_obs=x[k].astype(np.float32),
         terminated=terminated[k], success=_success(info_last[k]), seed=seeds[k],
     ) for k in range(n)]

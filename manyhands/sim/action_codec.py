@@ -23,6 +23,7 @@ replay checks it, so a change of the scaling reaches every user at once.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 
 import mujoco
@@ -89,6 +90,9 @@ class ActionCodec:
         # Scratch space of the per-step solve (the env steps from one thread).
         object.__setattr__(self, "_dls", DampedLeastSquares(self.damping))
         object.__setattr__(self, "_twist", np.zeros(6))
+        # The same figures as plain floats, for the flying hands' per-step path (flying_targets).
+        object.__setattr__(self, "_twist_step_values", tuple(self.twist_step.tolist()))
+        object.__setattr__(self, "_root_limit_values", tuple(zip(self.root_low.tolist(), self.root_high.tolist())))
         # A zero-width range (a fixed finger) divides by 1 when encoding: any action gives mid.
         object.__setattr__(self, "_half_or_one", np.where(self.finger_half > 0, self.finger_half, 1.0))
 
@@ -180,6 +184,10 @@ class ActionCodec:
         """Clip root targets (6,) to their limits and a flying wrist to the workspace; in place, returned."""
         np.maximum(target, self.root_low, out=target)
         np.minimum(target, self.root_high, out=target)
+        return self._clip_to_frame(target)
+
+    def _clip_to_frame(self, target: np.ndarray) -> np.ndarray:
+        """Keep a turned root frame's wrist target (6,) in the world box; in place, returned."""
         frame = self.root_frame
         if frame is not None:
             # Slides along a turned root: map the wrist to the world, keep it in the box.
@@ -210,18 +218,42 @@ class ActionCodec:
         ``root_ctrl``: the root targets now; ``jac``: the palm Jacobian (6, 6)
         over the root DoFs; ``out``: a (6,) float64 buffer.
         """
+        if self.flying is not None:  # applied to the wrist pose exactly (jac unused)
+            out = np.empty(6) if out is None else out
+            out[:] = self.flying_targets(np.asarray(action[:6], dtype=float).tolist(),
+                                         np.asarray(root_ctrl, dtype=float).tolist())
+            return self._clip_to_frame(out)
         # The twist scaled by the control period: a palm displacement and a rotation vector.
         twist = np.multiply(action[:6], self.twist_step, out=self._twist)
-        if self.flying is not None:  # applied to the wrist pose exactly (jac unused)
-            return self.clip_root(self.flying.step(root_ctrl, twist, np.empty(6) if out is None else out))
         dq = self._dls.solve(jac, twist, out)
         dq += root_ctrl
         return self.clip_root(dq)
 
+    def flying_targets(self, action: Sequence[float], root_ctrl: Sequence[float]) -> list[float]:
+        """A flying hand's root targets from its twist entries ``action`` (6 floats in [-1, 1]) and ``root_ctrl`` (6 floats).
+
+        :meth:`decode_root` on plain floats, the env's per-step path (no array
+        operation; the same numbers): the twist step applied by
+        :meth:`FlyingRoot.step_values`, then clipped to the root limits. A turned
+        root frame's world box is not applied here (:meth:`decode_root` applies it).
+        """
+        ts = self._twist_step_values  # the twist times the control period: a displacement, a rotation vector
+        step = (action[0] * ts[0], action[1] * ts[1], action[2] * ts[2],
+                action[3] * ts[3], action[4] * ts[4], action[5] * ts[5])
+        out = []
+        # max(v, low) then min(., high), as clip_root's np.maximum / np.minimum (NaN kept).
+        for v, (low, high) in zip(self.flying.step_values(root_ctrl, step), self._root_limit_values):
+            out.append(min(max(v, low), high))  # ties and NaN keep v, as numpy's do
+        return out
+
     def decode_fingers(self, action: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Finger actuator targets of ``action[..., 6:]`` (already in [-1, 1]); ``out``: a buffer to write into."""
-        out = np.multiply(action[..., 6:], self.finger_half, out=out)
-        out += self.finger_mid
+        return self.decode_finger_entries(action[..., 6:], out)
+
+    def decode_finger_entries(self, entries: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`decode_fingers` of the finger entries alone (``action[..., 6:]``, e.g. a view kept by the env)."""
+        out = np.multiply(entries, self.finger_half, out=out)
+        np.add(out, self.finger_mid, out=out)
         return out
 
     def decode(self, action: np.ndarray, root_ctrl: np.ndarray, jac: np.ndarray) -> np.ndarray:

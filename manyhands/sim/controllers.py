@@ -92,6 +92,7 @@ class PalmVelocityController:
         d = self.dof_ids
         self._cols = slice(int(d[0]), int(d[-1]) + 1) if np.all(np.diff(d) == 1) else d
         self._root_jac = np.zeros((6, len(d)))
+        self._root_cols = self._jac[:, self._cols] if isinstance(self._cols, slice) else None  # a view, made once
 
     def jacobian(self, data: mujoco.MjData) -> np.ndarray:
         """Palm Jacobian (6, n): rows linear then angular velocity, columns the root DoFs.
@@ -99,7 +100,7 @@ class PalmVelocityController:
         The array is this controller's buffer, overwritten by the next call (copy it to keep it).
         """
         mujoco.mj_jacSite(self.model, data, self._jacp, self._jacr, self.site_id)
-        np.copyto(self._root_jac, self._jac[:, self._cols])
+        np.copyto(self._root_jac, self._root_cols if self._root_cols is not None else self._jac[:, self._cols])
         return self._root_jac
 
     def joint_velocity(

@@ -20,7 +20,7 @@ import numpy as np
 from gymnasium import spaces
 
 from manyhands.errors import UserError
-from manyhands.geometry import axis_angle_quat, mat_to_euler_xyz, quat_mul, quat_to_mat
+from manyhands.geometry import mat_to_euler_xyz, quat_to_mat
 from manyhands.robots.base import PALM_ANGULAR_SPEED, RobotHand
 from manyhands.robots.registry import build_hand
 from manyhands.sim import observation
@@ -227,20 +227,15 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.action_space = spaces.Box(-1.0, 1.0, (n_act,), dtype=np.float32)
         parts = observation.shared_parts(self.model, self.hand) + self._task_obs_parts()
         self._layout, obs_low, obs_high = observation.layout(parts)
-        n_obs = len(obs_low)
         self.observation_space = spaces.Box(obs_low, obs_high, dtype=np.float32)
-        self._obs = np.zeros(n_obs)
-        self._obs_slices = tuple(self._layout[k] for k in ("robot_qpos", "palm_pos", "palm_vel", "object_pos", "object_quat"))
         self._action = np.zeros(n_act)
-        self._finger_ctrl = self.data.ctrl[self._finger_act] if isinstance(self._finger_act, slice) else None
         self._warnings = self.data.warning.number  # a view: MuJoCo's warning counters
         self._dq = np.zeros(6)
-        # Root velocities as a contiguous array (a view when the root DoFs are consecutive).
-        self._root_qvel = self.data.qvel[self._root_dof] if isinstance(self._root_dof, slice) else None
         self._noisy = self.object_pos_noise > 0 or self.object_rot_noise > 0
+        self._fixed_pose = np.zeros(7)
+        self._index_step()
         self._term_keys = tuple("reward_" + k for k in self._evaluate()[0])
         self._renderer: mujoco.Renderer | None = None
-        self._fixed_pose = np.zeros(7)
         self._n_warnings = 0
         self._start_state = self.get_state()
 
@@ -264,7 +259,11 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         return []
 
     def _fill_task_obs(self, obs: np.ndarray) -> None:
-        """Write the task's entries into its slice of the observation."""
+        """Write the task's entries into its slice of the observation (used when ``_task_obs_views`` gives None)."""
+
+    def _task_obs_views(self) -> list[np.ndarray] | None:
+        """Arrays that always hold the task's observation parts, in order (views of ``data``; asked once), or None."""
+        return None
 
     def _evaluate(self) -> tuple[dict[str, float], bool, bool, bool]:
         """Dense reward terms, success, stage1, stage2 for the current state."""
@@ -312,6 +311,36 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if hand.mounting == "flying":  # the root frame, for wrist poses
             root = m.body(hand.root_body).id
             self._root_origin, self._root_rot = m.body_pos[root].copy(), quat_to_mat(m.body_quat[root])
+
+    def _index_step(self) -> None:
+        """The per-step path's views of ``data`` and buffers, made once (MjData's arrays stay where they are)."""
+        d, lay, codec = self.data, self._layout, self.action_codec
+        self._action_twist, self._action_fingers = self._action[:6], self._action[6:]  # views of the clipped action
+        # The action bounds as 0-d arrays: a Python float costs a ufunc about a microsecond more.
+        self._lower, self._upper = np.array(-1.0), np.array(1.0)
+        self._root_ctrl = d.ctrl[self._root_act] if isinstance(self._root_act, slice) else None
+        # A flying hand without a turned frame decodes its twist on plain floats (ActionCodec.flying_targets).
+        self._flying_targets = (codec.flying is not None and codec.root_frame is None and self._root_ctrl is not None)
+        self._finger_ctrl = d.ctrl[self._finger_act] if isinstance(self._finger_act, slice) else None
+        self._finger_buf = np.zeros(codec.n_fingers)
+        self._root_qvel = d.qvel[self._root_dof] if isinstance(self._root_dof, slice) else None  # a view, if consecutive
+        # Observation: one concatenation of views of data and buffers (the palm velocity, a noisy pose;
+        # joints in more than a few runs of qpos are gathered into one), observation.Sources.
+        runs = observation.runs(self._robot_qpos_ids)
+        self._robot_qpos_buf = None if len(runs) <= 8 else np.zeros(len(self._robot_qpos_ids))
+        qpos = [d.qpos[r] for r in runs] if self._robot_qpos_buf is None else [self._robot_qpos_buf]
+        self._palm_vel = np.zeros(6)
+        self._pose_buf = np.zeros(7)
+        pose = self._fixed_pose if self.fixed_object_pose else self._pose_buf if self._noisy else None
+        pos, quat = ((d.xpos[self._object_body_id], d.xquat[self._object_body_id]) if pose is None
+                     else (pose[:3], pose[3:]))
+        parts = [("robot_qpos", qpos), ("palm_pos", [d.site_xpos[self.palm_site_id]]), ("palm_vel", [self._palm_vel]),
+                 ("object_pos", [pos]), ("object_quat", [quat])]
+        task_views = self._task_obs_views()
+        if task_views is not None:
+            parts += [(k, [v]) for k, v in zip([k for k in lay if k not in dict(parts)], task_views, strict=True)]
+        self._observe = observation.Sources(lay, parts, quat, self.observation_space.shape[0],
+                                            self._fill_task_obs if task_views is None else None)
 
     def _index_object(self) -> None:
         m = self.model
@@ -453,18 +482,28 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         """Apply a normalized action (palm twist + finger targets) for one control period."""
-        a = self._action
-        a[:] = action  # also converts float32 -> float64
-        np.maximum(a, -1.0, out=a)
-        np.minimum(a, 1.0, out=a)
-        d, codec = self.data, self.action_codec
-        jac = self._jac if self._jac is not None else self._palm.jacobian(d)
-        d.ctrl[self._root_act] = codec.decode_root(a, d.ctrl[self._root_act], jac, out=self._dq)
-        if self._finger_ctrl is not None:
-            codec.decode_fingers(a, out=self._finger_ctrl)  # contiguous finger actuators: straight into data.ctrl (a view)
-        else:
-            d.ctrl[self._finger_act] = codec.decode_fingers(a)
+        self._apply_action(action)
         return self._advance()
+
+    def _apply_action(self, action: np.ndarray) -> None:
+        """Decode ``action`` into the actuator targets in ``data.ctrl``."""
+        a = self._action
+        try:
+            np.maximum(action, self._lower, out=a)  # also converts float32 -> float64
+        except (ValueError, TypeError):  # an action numpy only broadcasts by assignment, e.g. of shape (1, n)
+            a[:] = action
+            np.maximum(a, self._lower, out=a)
+        np.minimum(a, self._upper, out=a)
+        d, codec = self.data, self.action_codec
+        if self._flying_targets:  # the same numbers as decode_root, on plain floats (no array op per entry)
+            self._root_ctrl[:] = codec.flying_targets(self._action_twist.tolist(), self._root_ctrl.tolist())
+        else:
+            jac = self._jac if self._jac is not None else self._palm.jacobian(d)
+            d.ctrl[self._root_act] = codec.decode_root(a, d.ctrl[self._root_act], jac, out=self._dq)
+        if self._finger_ctrl is not None:  # contiguous finger actuators: straight into data.ctrl (a view)
+            codec.decode_finger_entries(self._action_fingers, out=self._finger_ctrl)
+        else:
+            d.ctrl[self._finger_act] = codec.decode_finger_entries(self._action_fingers, out=self._finger_buf)
 
     def step_targets(
         self, root_targets: np.ndarray, finger_targets: np.ndarray
@@ -508,6 +547,11 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     # ------------------------------------------------------------------ internals
     def _advance(self) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self._simulate()
+        return self._outcome()
+
+    def _simulate(self) -> None:
+        """One control period of physics from the targets in ``data.ctrl``."""
         m, d = self.model, self.data
         mujoco.mj_step(m, d, self.n_substeps)
         # mj_step leaves positions-derived quantities one substep behind qpos;
@@ -515,9 +559,12 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         # Jacobian functions of the state alone, so a replay from get_state() is exact.
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
+
+    def _outcome(self) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """What ``step`` returns for the state :meth:`_simulate` reached (the state reset if it went unstable)."""
         self._jac = None
         unstable = False
-        if self._warnings.sum() != self._n_warnings:
+        if sum(self._warnings.tolist()) != self._n_warnings:  # _warning_count(), a call less
             # NaN / Inf / huge values (MuJoCo has already reset the data) or
             # overflowing buffers: the step is not to be trusted.
             unstable = True
@@ -529,14 +576,16 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             reward = 1.0 if success else 0.0
             info["reward_success"] = reward
         else:
+            values = terms.values()
+            info.update(zip(self._term_keys, values))
             reward = 0.0
-            for key, value in zip(self._term_keys, terms.values()):
+            for value in values:  # summed in the terms' order, as before
                 reward += value
-                info[key] = value
         return obs, reward, False, unstable, info
 
     def _warning_count(self) -> int:
-        return int(self._warnings.sum())
+        # A sum of the Python ints: a tenth of the time of numpy's reduction on these 8 strided counters.
+        return sum(self._warnings.tolist())
 
     def wrist_pose_to_root(self, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """Root joint values (6,) that put the wrist frame at a world pose (a flying root's hinges: x-y-z Euler angles)."""
@@ -552,37 +601,32 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         return q
 
     def _noisy_object_pose(self) -> np.ndarray:
-        pose = np.empty(7)
-        pose[:3] = self.data.xpos[self._object_body_id]
-        pose[3:] = self.data.xquat[self._object_body_id]
-        if self.object_pos_noise > 0:
-            pose[:3] += self.np_random.normal(0.0, self.object_pos_noise, 3)
-        if self.object_rot_noise > 0:
-            rotvec = self.np_random.normal(0.0, self.object_rot_noise, 3)
-            angle = float(np.linalg.norm(rotvec))
-            dq = axis_angle_quat(rotvec / angle if angle > 0 else np.array([1.0, 0, 0]), angle)
-            pose[3:] = quat_mul(dq, pose[3:])
-        return pose
+        d, body = self.data, self._object_body_id
+        return observation.noisy_pose(d.xpos[body], d.xquat[body], self.np_random, self.object_pos_noise,
+                                      self.object_rot_noise)
 
     def _get_obs(self) -> np.ndarray:
-        d, obs, sl = self.data, self._obs, self._obs_slices
-        obs[sl[0]] = d.qpos[self._robot_qpos]
-        obs[sl[1]] = d.site_xpos[self.palm_site_id]
+        d = self.data
+        if self._robot_qpos_buf is not None:  # mode="clip": no bounds-check copy (the indices are valid)
+            d.qpos.take(self._robot_qpos_ids, out=self._robot_qpos_buf, mode="clip")
         if self._jac is None:
             self._jac = self._palm.jacobian(d)
         qvel = self._root_qvel if self._root_qvel is not None else d.qvel[self._root_dof]
-        mujoco.mju_mulMatVec(obs[sl[2]], self._jac, qvel)
-        if self.fixed_object_pose:
-            pos, quat = self._fixed_pose[:3], self._fixed_pose[3:]
-        elif self._noisy:
-            pose = self._noisy_object_pose()
-            pos, quat = pose[:3], pose[3:]
-        else:
-            pos, quat = d.xpos[self._object_body_id], d.xquat[self._object_body_id]
-        obs[sl[3]] = pos
-        if quat[0] >= 0:  # q and -q are one rotation: report the one with w >= 0
-            obs[sl[4]] = quat
-        else:
-            np.negative(quat, out=obs[sl[4]])
-        self._fill_task_obs(obs)
-        return obs.astype(np.float32)
+        mujoco.mju_mulMatVec(self._palm_vel, self._jac, qvel)
+        if self._noisy and not self.fixed_object_pose:
+            self._pose_buf[:] = self._noisy_object_pose()
+        return self._observe()
+
+
+def step_batch(envs: Sequence[ManyHandsEnv], actions: Sequence[np.ndarray]) -> list[tuple]:
+    """``env.step(action)`` of each env (distinct envs that keep this ``step``), the same numbers, in phases.
+
+    Every env's decoding, then every env's physics, then every observation and reward:
+    a phase's Python stays in the caches from one env to the next, where the physics
+    between two steps evicts it (a third of the envs' own work; docs/learning/README.md).
+    """
+    for env, action in zip(envs, actions, strict=True):
+        env._apply_action(action)
+    for env in envs:
+        env._simulate()
+    return [env._outcome() for env in envs]

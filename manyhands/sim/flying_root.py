@@ -22,6 +22,7 @@ Scalar ``math`` throughout: this runs every control step of every env.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -156,18 +157,66 @@ class FlyingRoot:
 
     def step(self, root: np.ndarray, step: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Root targets after a palm twist step ``step`` (6,: m, then a world rotation vector, rad) from ``root``; into ``out``."""
-        pos, rot = self.palm_pose(root)
-        new_rot = _matmul(rotvec_matrix(float(step[3]), float(step[4]), float(step[5])), rot)
-        arm = _matvec(new_rot, self._palm)
-        o = self._origin
-        slide = (pos[0] + float(step[0]) - arm[0] - o[0], pos[1] + float(step[1]) - arm[1] - o[1],
-                 pos[2] + float(step[2]) - arm[2] - o[2])
-        if self._turned:
-            slide, new_rot = _matvec(self._r0t, slide), _matmul(self._r0t, new_rot)
-        euler = nearest_euler_xyz(new_rot, root[3:6])
-        out[0], out[1], out[2] = slide
-        out[3], out[4], out[5] = euler
+        out[:] = self.step_values(np.asarray(root, dtype=float).tolist(), np.asarray(step, dtype=float).tolist())
         return out
+
+    def step_values(self, root: Sequence[float], step: Sequence[float]) -> tuple[float, ...]:
+        """:meth:`step` on plain floats (6 of each), returning the 6 new root targets.
+
+        The per-step path of every flying-hand env: :meth:`palm_pose`,
+        :func:`rotvec_matrix` and :func:`nearest_euler_xyz` written out in one
+        function, operation for operation (the same numbers), without their calls.
+        """
+        x0, x1, x2, a0, b0, c0 = root
+        s0, s1, s2, wx, wy, wz = step
+        # palm_pose(root): R = Rx(a) Ry(b) Rz(c) (R0 R when turned), palm = origin + slide + R p.
+        ca, sa, cb, sb, cc, sc = math.cos(a0), math.sin(a0), math.cos(b0), math.sin(b0), math.cos(c0), math.sin(c0)
+        rot = (cb * cc, -cb * sc, sb,
+               ca * sc + sa * sb * cc, ca * cc - sa * sb * sc, -sa * cb,
+               sa * sc - ca * sb * cc, sa * cc + ca * sb * sc, ca * cb)
+        slide = (x0, x1, x2)
+        if self._turned:
+            rot, slide = _matmul(self._r0, rot), _matvec(self._r0, slide)
+        p0, p1, p2 = self._palm
+        o0, o1, o2 = self._origin
+        pos0 = o0 + slide[0] + (rot[0] * p0 + rot[1] * p1 + rot[2] * p2)
+        pos1 = o1 + slide[1] + (rot[3] * p0 + rot[4] * p1 + rot[5] * p2)
+        pos2 = o2 + slide[2] + (rot[6] * p0 + rot[7] * p1 + rot[8] * p2)
+        # rotvec_matrix(w) @ rot.
+        angle = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if angle < 1e-12:
+            turn = (1.0, -wz, wy, wz, 1.0, -wx, -wy, wx, 1.0)
+        else:
+            x, y, z = wx / angle, wy / angle, wz / angle
+            s, c = math.sin(angle), math.cos(angle)
+            t = 1.0 - c
+            turn = (c + x * x * t, x * y * t - z * s, x * z * t + y * s,
+                    y * x * t + z * s, c + y * y * t, y * z * t - x * s,
+                    z * x * t - y * s, z * y * t + x * s, c + z * z * t)
+        m = _matmul(turn, rot)
+        slide = (pos0 + s0 - (m[0] * p0 + m[1] * p1 + m[2] * p2) - o0,
+                 pos1 + s1 - (m[3] * p0 + m[4] * p1 + m[5] * p2) - o1,
+                 pos2 + s2 - (m[6] * p0 + m[7] * p1 + m[8] * p2) - o2)
+        if self._turned:
+            slide, m = _matvec(self._r0t, slide), _matmul(self._r0t, m)
+        # nearest_euler_xyz(m, root[3:6]).
+        cb = math.hypot(m[0], m[1])
+        b = math.atan2(m[2], cb)
+        if cb < _GIMBAL:
+            euler = nearest_euler_xyz(m, (a0, b0, c0))
+        else:
+            a = math.atan2(-m[5], m[8])
+            c = math.atan2(-m[1], m[0])
+            pi = math.pi
+            # Both branches, each angle moved by whole turns to within pi of the current one (_wrap_near).
+            xa, ya, za = (a0 + (a - a0 + pi) % TWO_PI - pi, b0 + (b - b0 + pi) % TWO_PI - pi,
+                          c0 + (c - c0 + pi) % TWO_PI - pi)
+            xb, yb, zb = (a0 + ((a + pi) - a0 + pi) % TWO_PI - pi, b0 + ((pi - b) - b0 + pi) % TWO_PI - pi,
+                          c0 + ((c + pi) - c0 + pi) % TWO_PI - pi)
+            da = (xa - a0) ** 2 + (ya - b0) ** 2 + (za - c0) ** 2
+            db = (xb - a0) ** 2 + (yb - b0) ** 2 + (zb - c0) ** 2
+            euler = (xb, yb, zb) if db < da else (xa, ya, za)
+        return slide[0], slide[1], slide[2], euler[0], euler[1], euler[2]
 
     def twist_between(self, root: np.ndarray, target: np.ndarray) -> np.ndarray:
         """The palm twist step (6,: m, rad) whose :meth:`step` from ``root`` reaches the pose of ``target``."""

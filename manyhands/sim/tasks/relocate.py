@@ -165,10 +165,14 @@ class RelocateEnv(ManyHandsEnv):
         self._contact_body = "object"
 
     def _init_task(self) -> None:
-        m = self.model
+        m, d = self.model, self.data
         joint = m.joint("object_joint")
         self._obj_qpos = int(m.jnt_qposadr[joint.id])
         self._target_mocap = int(m.body_mocapid[m.body("target").id])
+        # Views of data read every step (rows of MjData's arrays, which stay where they are).
+        self._target_view = d.mocap_pos[self._target_mocap]
+        self._palm_view = d.site_xpos[self.palm_site_id]
+        self._object_view = d.xpos[m.body(self._object_body).id]
 
     def _after_init(self) -> None:
         pos, quat = self._settle_free_body(
@@ -191,8 +195,8 @@ class RelocateEnv(ManyHandsEnv):
         return [("target_pos", np.array([-TARGET_XY_RANGE, -TARGET_XY_RANGE, 0.0]),
                  np.array([TARGET_XY_RANGE, TARGET_XY_RANGE, 2 * TARGET_HEIGHT]))]
 
-    def _fill_task_obs(self, obs: np.ndarray) -> None:
-        obs[self._layout["target_pos"]] = self.data.mocap_pos[self._target_mocap]
+    def _task_obs_views(self) -> list[np.ndarray]:
+        return [self._target_view]
 
     @property
     def target_pos(self) -> np.ndarray:
@@ -200,16 +204,15 @@ class RelocateEnv(ManyHandsEnv):
         return self.data.mocap_pos[self._target_mocap].copy()
 
     def _evaluate(self) -> tuple[dict[str, float], bool, bool, bool]:
-        d = self.data
         # Python floats: math on 3-vectors is cheaper than numpy's per-call overhead.
-        palm = d.site_xpos[self.palm_site_id].tolist()
-        obj = d.xpos[self._object_body_id].tolist()
-        target = d.mocap_pos[self._target_mocap].tolist()
+        palm = self._palm_view.tolist()
+        obj = self._object_view.tolist()
+        target = self._target_view.tolist()
         palm_obj = math.dist(palm, obj)
         palm_target = math.dist(palm, target)
         obj_target = math.dist(obj, target)
         lift = obj[2] - self._rest_z
-        contact = d.sensordata[self._contact_sensor] > 0
+        contact = self.data.sensordata.item(self._contact_sensor) > 0
         terms = {
             "reach": reach_term(palm_obj),
             "contact": contact_term(contact),
