@@ -232,12 +232,15 @@ def test_flying_root_places_the_palm_on_the_source_palm(name: str) -> None:
 
 
 def test_arm_hand_root_by_ik() -> None:
+    """The arm is solved with the fingers as one chain: the wrist follows the operator's closely and the
+    fingers match at least as well as the flying Allegro's (the arm may move the palm a little for them)."""
     res = _result("xarm6_allegro")
     assert res.joint_names[:6] == tuple(_hand("xarm6_allegro").root_joints)
-    assert res.info["max_ik_error"] < 2e-3  # 6D pose error (m, 0.1 m per rad)
-    # The arm-mounted Allegro matches the flying Allegro's fingers.
+    # Measured 2.4 mm and 2.8 degrees at most (6D error 5.5 mm as ArmIK counted it, 0.1 m per rad).
+    assert res.info["max_wrist_error_mm"] < 5.0 and res.info["max_wrist_error_deg"] < 5.0
+    assert res.info["max_ik_error"] < 0.01
     flying = _result("allegro")
-    np.testing.assert_allclose(res.keypoint_error.mean(), flying.keypoint_error.mean(), atol=1e-3)
+    assert res.keypoint_error.mean() < flying.keypoint_error.mean() + 1e-3
 
 
 def test_warm_start_reduces_iterations() -> None:
@@ -510,7 +513,7 @@ def test_nested_and_flat_config_forms_agree(tmp_path) -> None:
                     "weights: {thumb_tip: 2.0}\n", encoding="utf-8")
     assert RetargetConfig.from_yaml(path) == nested
     assert RetargetConfig.from_dict(nested.to_dict()) == nested
-    assert nested.to_dict()["root"] == {"slack": 0.04, "slack_weight": 0.3, "arm_origin": None}
+    assert nested.to_dict()["root"] == {"slack": 0.04, "slack_weight": 0.3, "arm_origin": None, "arm_pose_weight": 10.0}
     with pytest.raises(ValueError, match=r"unknown fields \['tool'\] in 'solver'"):
         RetargetConfig.from_dict({"hand": "svh", "solver": {"tool": 1}})
     with pytest.raises(ValueError, match="twice"):

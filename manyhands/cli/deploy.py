@@ -25,12 +25,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dry-run-steps", type=int, default=10, help="commands to print in a dry run")
     p.add_argument("--full-speed", action="store_true", help="lift the real robot's slow mode")
     p.add_argument("--no-view", action="store_true", help="write no view.mp4")
+    p.add_argument("--console", type=console_address, metavar="[HOST:]PORT",
+                   help="serve the e-stop page (a STOP button, the live state) at this address (HOST: 127.0.0.1 "
+                        "unless given; 0.0.0.0 for a phone on the network: https; the token in the printed address "
+                        "is required either way; PORT 0: any free one)")
+    p.add_argument("--no-keyboard", action="store_true",
+                   help="do not take Space / q / Esc in the terminal as an emergency stop")
     p.set_defaults(func=_deploy)
+
+
+def console_address(text: str) -> tuple[str, int]:
+    """``PORT``, ``HOST:PORT`` or ``[IPv6]:PORT`` -> (host, port); localhost unless a host is given."""
+    from manyhands.cli.serve import parse_host, parse_port
+
+    host, sep, port = text.strip().rpartition(":")
+    if sep and not host:
+        raise argparse.ArgumentTypeError(f"{text!r}: a host before the ':' (or only a port)")
+    if host.count(":") and not (host.startswith("[") and host.endswith("]")):
+        raise argparse.ArgumentTypeError(f"{text!r}: write an IPv6 address in brackets, [::1]:8766")
+    return parse_host(host) if host else "127.0.0.1", parse_port(port)
 
 
 def _deploy(args: argparse.Namespace) -> int:
     from manyhands.errors import UserError
     from manyhands.real.deploy import DeployOptions, deploy
+    from manyhands.real.safety import EStop
 
     if args.out is None and not args.dry_run:
         raise UserError("--out is needed (a folder for the episodes), unless --dry-run")
@@ -38,7 +57,33 @@ def _deploy(args: argparse.Namespace) -> int:
         run=args.run, out=args.out or Path("."), robot=args.robot, task=args.task, object=args.object,
         episodes=args.episodes, steps=args.steps, arm_ip=args.arm_ip, can_channel=args.can_channel,
         calibration=args.calibration, camera=args.camera, dry_run=args.dry_run, dry_run_steps=args.dry_run_steps,
-        full_speed=args.full_speed, seed=args.seed, view=not args.no_view,
+        full_speed=args.full_speed, seed=args.seed, view=not args.no_view, keyboard=not args.no_keyboard,
     )
-    deploy(options)
+    estop = EStop()
+    if args.console is None:
+        deploy(options, estop=estop)
+        return 0
+    console = start_console(estop, *args.console)
+    try:
+        deploy(options, estop=estop, monitor=console.publish)
+    finally:
+        console.stop_thread(timeout=10.0)
     return 0
+
+
+def start_console(estop, host: str, port: int):
+    """The deploy's e-stop page, listening (a port in use is one UserError line); its addresses printed."""
+    import sys
+
+    from manyhands.web.deploy_console import DeployConsole
+    from manyhands.web.guarded import listen_options
+
+    options, hosts = listen_options(host, port)  # beyond loopback: https with the cached certificate
+    console = DeployConsole(lambda source: estop.trigger(source), options).start_in_thread()
+    # On stderr: stdout carries the commands of a dry run and the JSON report.
+    for shown in hosts:
+        print(f"manyhands deploy: e-stop page {console.url('deploy', shown)}", file=sys.stderr, flush=True)
+    if options.ssl_context is not None:
+        print("  The certificate is self-signed: the browser warns once; choose 'Advanced' then 'Proceed'.",
+              file=sys.stderr, flush=True)
+    return console

@@ -15,10 +15,10 @@ from manyhands.errors import UserError
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``serve`` command."""
     p = subparsers.add_parser("serve", help="teleoperate from a browser: a phone as the camera, the view in a page")
-    p.add_argument("--host", type=_host, default="127.0.0.1",
+    p.add_argument("--host", type=parse_host, default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1; 0.0.0.0 for a phone on the network: https; "
                         "the token in the printed address is required either way)")
-    p.add_argument("--port", type=_port, default=8765, help="port to listen on (0: any free one; default 8765)")
+    p.add_argument("--port", type=parse_port, default=8765, help="port to listen on (0: any free one; default 8765)")
     p.add_argument("--task", choices=TASKS, default="relocate")
     p.add_argument("--object", help="relocate: tomato_soup_can | potted_meat_can | mustard_bottle")
     p.add_argument("--hand", choices=("any", "Right", "Left"), default="any", help="which of your hands to follow")
@@ -29,7 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_serve)
 
 
-def _port(text: str) -> int:
+def parse_port(text: str) -> int:
     """A TCP port, 0 to 65535 (argparse prints the message on one line)."""
     try:
         port = int(text)
@@ -51,7 +51,7 @@ def _seed(text: str) -> int:
     return seed
 
 
-def _host(text: str) -> str:
+def parse_host(text: str) -> str:
     """An address to listen on: an IP address or a host name (whether it is this machine's shows at bind)."""
     host = text.strip()
     if host.startswith("[") and host.endswith("]"):  # an IPv6 address as written in URLs
@@ -67,39 +67,25 @@ def _host(text: str) -> str:
     return host
 
 
-def _is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def _serve(args: argparse.Namespace) -> int:
     import asyncio
 
     from manyhands.perception.hand_model_file import resolve_hand_model
     from manyhands.teleop.tasks import env_id_and_kwargs
     from manyhands.web.controller import ConsoleConfig, make_detector
-    from manyhands.web.server import ServerOptions, WebConsole
-    from manyhands.web.tls import ensure_certificate, local_addresses, server_ssl_context
+    from manyhands.web.guarded import listen_options
+    from manyhands.web.server import WebConsole
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     _, kwargs = env_id_and_kwargs(args.task, args.object)  # checks the task and object before anything starts
     if args.out.exists() and not args.out.is_dir():
         raise UserError(f"--out {args.out} is a file, not a folder")
     model = resolve_hand_model(args.hand_model)
-    options = ServerOptions(host=args.host, port=args.port)
-    lan = [] if _is_loopback(args.host) else (local_addresses() if args.host in ("0.0.0.0", "::") else [args.host])
-    if not _is_loopback(args.host):
-        # Browsers grant the camera only to https pages (or localhost): a self-signed certificate, cached.
-        cert, key = ensure_certificate(addresses=lan)
-        options.ssl_context = server_ssl_context(cert, key)
+    # Beyond loopback: https (browsers grant the camera only to https pages or localhost).
+    options, hosts = listen_options(args.host, args.port)
     config = ConsoleConfig(task=args.task, object=kwargs.get("object"), hand=args.hand)
     console = WebConsole(args.out, config, options, detector_factory=lambda hand: make_detector(model, hand),
                          seed=args.seed)
-    hosts = lan or ["127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host]
 
     def listening() -> None:
         # Printed once the port is ours (a port in use is one error line, not addresses that do not work).

@@ -9,6 +9,14 @@ Every step goes to an HDF5 episode (:mod:`manyhands.data.recording`: numbered, n
 overwritten, crash-safe) and the operator view to ``view*.mp4``. Only what builds the
 robot and the camera differs (:class:`Setup`): the twin (:class:`~manyhands.real.gap.TwinScene`
 behind the real drivers on a virtual CAN bus and the SDK twin) or the hardware.
+
+One :class:`~manyhands.real.safety.EStop` guards the whole run: Ctrl-C (SIGINT), Space / q /
+Esc in the terminal, and whoever else triggers it (the web console of
+``manyhands deploy --console``) stop the robot at once, between episodes too. A stopped
+episode ends there: its file is finished with what it recorded, and ``final_info["deploy"]``
+names the stop (``stopped``), the step it came at and the safety layer's events; no
+further episode runs. ``monitor`` (if given) receives the run's state as a JSON-ready dict
+at every step (the web console's page shows it).
 """
 
 from __future__ import annotations
@@ -16,20 +24,24 @@ from __future__ import annotations
 import json
 import math
 import sys
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from manyhands.errors import UserError
+from manyhands.real.deploy_status import DeployStatus, event_row
 from manyhands.real.gap import RealityGap, TwinScene
 from manyhands.real.policy_io import DeterministicPolicy, PolicyIO
 from manyhands.real.robot import ArmHand, ArmTarget, HandTarget, JointState, RateLoop, RobotStopped
-from manyhands.real.safety import SafeRobot, SafetyConfig
+from manyhands.real.safety import EStop, SafeRobot, SafetyConfig
 
 TASKS = {"relocate": "manyhands/Relocate-v0"}
 ROBOTS = ("twin", "xarm6_allegro")
+LOGGED_EVENTS = 200  # safety events in a stopped episode's final_info (the newest)
 
 
 @dataclass(frozen=True)
@@ -55,6 +67,7 @@ class DeployOptions:
     view_every: int = 4  # the view's frame rate: one frame per n control steps
     gap: RealityGap = field(default_factory=RealityGap)
     object_shift: tuple[float, float] = (0.0, 0.0)  # twin only: moves the real object off the env's draw (m)
+    keyboard: bool = True  # Space / q / Esc in the terminal stop the robot (when stdin is a terminal)
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -251,11 +264,20 @@ def _free_name(out: Path, stem: str, suffix: str) -> Path:
 
 
 def run_episode(setup: Setup, hardware, index: int, writer=None, sink: ViewThread | None = None,
-                printer: DryRun | None = None) -> dict:
-    """One episode on ``hardware``: estimate the object, move to the start, run the policy; the episode's summary."""
+                printer: DryRun | None = None, estop: EStop | None = None,
+                status: DeployStatus | None = None) -> dict:
+    """One episode on ``hardware``: estimate the object, move to the start, run the policy; the episode's summary.
+
+    A safety stop (the e-stop, the watchdog) ends the episode where it came: the summary's
+    ``stopped`` names it (None otherwise), ``stopped_at_step`` counts the steps recorded.
+    Any other failure in the loop stops the robot before it propagates.
+    """
     from manyhands.sim.tasks.relocate import SUCCESS_DISTANCE
 
     o, io = setup.options, setup.io
+    status = status or DeployStatus(o, None, False)
+    steps = o.dry_run_steps if printer is not None else setup.horizon
+    status.update("estimating the object's pose", episode=index, step=0, steps=steps, elapsed_s=0.0)
     obs0, _ = setup.env.reset(seed=o.seed + index)
     target = setup.env.target_pos
     arm0, hand0 = io.start_pose(obs0)
@@ -268,17 +290,20 @@ def run_episode(setup: Setup, hardware, index: int, writer=None, sink: ViewThrea
     io.place_object(est_pos, est_quat)
     truth0 = hardware.truth()
     robot = printer if printer is not None else hardware.robot
-    safe = SafeRobot(robot, setup.safety())
+    safe = SafeRobot(robot, setup.safety(), estop=estop)
     rows = 0
+    stopped: str | None = None
+    loop = RateLoop(1.0 / setup.control_dt)
+    t0 = time.monotonic()
     try:
         if printer is None:
+            status.update("moving to the start pose", safe=safe)
             move_to(safe, arm0, hand0, hardware.robot.rate_hz)
-        loop = RateLoop(1.0 / setup.control_dt)
         arm_ctrl = safe.read().arm_q.copy() if printer is None else arm0.copy()
         t0 = time.monotonic()
         m = setup.env.model
         root_act = np.array([m.actuator(n).id for n in setup.env.hand.root_actuators])
-        steps = o.dry_run_steps if printer is not None else setup.horizon
+        status.update("running", safe=safe)
         for step in range(steps):
             now = loop.tick()
             state = safe.read()
@@ -309,23 +334,40 @@ def run_episode(setup: Setup, hardware, index: int, writer=None, sink: ViewThrea
                 rows += 1
             if sink is not None:
                 sink.update(step, now - t0)
+            status.update(safe=safe, step=step + 1, elapsed_s=round(now - t0, 3))
     except RobotStopped as exc:
-        last = next((e.detail for e in reversed(list(safe.events)) if e.kind == "stop"), str(exc))
-        raise UserError(f"episode {index} stopped by the safety layer: {last}") from None
+        if safe.estop.triggered:
+            safe.estop.wait(5.0)  # the stop runs on the thread that triggered it: let it finish and log
+        stopped = _stop_cause(safe, f"e-stop: {safe.estop.reason}" if safe.estop.triggered else str(exc))
+    except BaseException as exc:
+        # Whatever broke the loop (a policy error, a KeyboardInterrupt past the e-stop), the robot stops first.
+        safe.stop(f"deploy loop failed: {type(exc).__name__}: {exc}")
+        raise
     finally:
         safe.close()
+    if stopped is None and safe.stopped:  # stopped during the last step, after its commands went out
+        stopped = _stop_cause(safe, "stopped")
     truth = hardware.truth()
     summary = {"episode": index, "steps": steps, "control_hz": round(1.0 / setup.control_dt, 3),
                "overruns": loop.overruns, "elapsed_s": round(time.monotonic() - t0, 3),
                "object_estimate": [round(float(v), 4) for v in est_pos], "target": [round(float(v), 4) for v in target],
-               "safety_events": len(safe.events)}
+               "safety_events": len(safe.events), "stopped": stopped}
+    if stopped is not None:
+        summary["stopped_at_step"] = rows if printer is None else None
+        summary["safety_event_log"] = [event_row(e) for e in list(safe.events)[-LOGGED_EVENTS:]]
     if truth is not None:
         summary["estimate_error_m"] = round(float(np.linalg.norm(est_pos - truth0[0])), 4)
         summary["object_final"] = [round(float(v), 4) for v in truth[0]]
-        summary["success"] = bool(np.linalg.norm(truth[0] - target) < SUCCESS_DISTANCE)
+        summary["success"] = stopped is None and bool(np.linalg.norm(truth[0] - target) < SUCCESS_DISTANCE)
     else:
         summary["success"] = None  # judged by the operator on the real setup
+    status.update("stopped" if stopped else "episode done", safe=safe, stopped=stopped)
     return summary
+
+
+def _stop_cause(safe: SafeRobot, fallback: str) -> str:
+    """What stopped the safety layer: its last stop event, else ``fallback``."""
+    return next((e.detail for e in reversed(list(safe.events)) if e.kind == "stop"), fallback)
 
 
 class ViewThread:
@@ -395,51 +437,108 @@ class ViewThread:
         self.sink.close()
 
 
-def deploy(options: DeployOptions, out=None) -> dict:
-    """Run ``options.episodes`` episodes (or a dry run); the report (also printed as one JSON line)."""
+def deploy(options: DeployOptions, out=None, estop: EStop | None = None,
+           monitor: Callable[[dict], None] | None = None) -> dict:
+    """Run ``options.episodes`` episodes (or a dry run); the report (also printed as one JSON line).
+
+    ``estop``: the run's emergency stop (a new one if None); SIGINT (from the main thread)
+    and, with ``options.keyboard`` on a terminal, Space / q / Esc trigger it too.
+    ``monitor``: called with the run's state (a JSON-ready dict) as it changes. A run a
+    safety stop ended prints its report, then raises a UserError naming the stop.
+    """
     from manyhands.data.recording import EpisodeMetadata, new_episode_writer
     from manyhands.files import output_dir
 
     setup = Setup(options)  # every input checked before anything is written
     o = options
+    estop = estop or EStop()
+    status = DeployStatus(o, monitor, setup.safety().slow)
+    _hook_estop(estop, o)
     episodes = []
-    for index in range(1 if o.dry_run else o.episodes):
-        hardware = _hardware(setup, index)
-        printer = DryRun(hardware.robot, o.dry_run_steps, out) if o.dry_run else None
-        writer = sink = None
-        try:
-            if not o.dry_run:
-                out_dir = output_dir(o.out)
-                meta = EpisodeMetadata(
-                    task=TASKS[o.task], env_kwargs=setup.env_kwargs, seed=o.seed + index, timestep=setup.control_dt,
-                    extra={"deploy": {"robot": o.robot, "run": str(o.run), "slow": setup.safety().slow,
-                                      "gap": asdict(o.gap) if o.robot == "twin" else None}})
-                writer = new_episode_writer(out_dir, o.seed + index, meta)
-                if o.view:
-                    from manyhands.teleop.view import VideoSink
+    stopped: tuple[int, str] | None = None  # (episode, cause)
+    printer = None
+    try:
+        for index in range(1 if o.dry_run else o.episodes):
+            if estop.triggered:  # between episodes
+                stopped = (index, f"e-stop: {estop.reason}")
+                break
+            hardware = _hardware(setup, index)
+            # The robot stops on the e-stop for as long as it is open, also while no episode drives it.
+            stop_hardware = _stopper(hardware.robot)
+            estop.add(stop_hardware)
+            printer = DryRun(hardware.robot, o.dry_run_steps, out) if o.dry_run else None
+            writer = sink = None
+            try:
+                if not o.dry_run:
+                    out_dir = output_dir(o.out)
+                    meta = EpisodeMetadata(
+                        task=TASKS[o.task], env_kwargs=setup.env_kwargs, seed=o.seed + index,
+                        timestep=setup.control_dt,
+                        extra={"deploy": {"robot": o.robot, "run": str(o.run), "slow": setup.safety().slow,
+                                          "gap": asdict(o.gap) if o.robot == "twin" else None}})
+                    writer = new_episode_writer(out_dir, o.seed + index, meta)
+                    if o.view:
+                        from manyhands.teleop.view import VideoSink
 
-                    fps = 1.0 / (setup.control_dt * o.view_every)
-                    # Made before the episode: the GL context and the encoder take seconds to start.
-                    sink = ViewThread(setup, VideoSink(_free_name(out_dir, "view", ".mp4"), fps=fps), fps)
-            summary = run_episode(setup, hardware, index, writer, sink, printer)
-            if writer is not None:
-                summary["file"] = str(writer.close(bool(summary["success"]), {"deploy": summary}))
-            episodes.append(summary)
-        except BaseException:
-            if writer is not None:
-                writer.abandon()  # the partial file stays, readable: a crash is evidence, not garbage
-            raise
-        finally:
-            if sink is not None:
-                sink.close()
-            hardware.close()
+                        fps = 1.0 / (setup.control_dt * o.view_every)
+                        # Made before the episode: the GL context and the encoder take seconds to start.
+                        sink = ViewThread(setup, VideoSink(_free_name(out_dir, "view", ".mp4"), fps=fps), fps)
+                summary = run_episode(setup, hardware, index, writer, sink, printer, estop, status)
+                event_log = summary.pop("safety_event_log", None)  # into the file, not the printed report
+                if writer is not None:
+                    if writer.n_steps:
+                        info = {"deploy": summary if event_log is None else {**summary, "safety_event_log": event_log}}
+                        summary["file"] = str(writer.close(bool(summary["success"]), info))
+                    else:  # stopped before its first step: the partial file (its header) stays
+                        writer.abandon()
+                        summary["file"] = str(writer.partial)
+                episodes.append(summary)
+            except BaseException:
+                if writer is not None:
+                    writer.abandon()  # the partial file stays, readable: a crash is evidence, not garbage
+                raise
+            finally:
+                if sink is not None:
+                    sink.close()
+                if estop.triggered:
+                    estop.wait(5.0)  # every stop ran before the links close (a stop from another thread)
+                estop.remove(stop_hardware)
+                hardware.close()
+            if summary["stopped"] is not None:
+                stopped = (index, summary["stopped"])
+                break
+    finally:
+        estop.close()
     judged = [e["success"] for e in episodes if e["success"] is not None]
     report = {"robot": o.robot, "task": o.task, "object": o.object, "dry_run": o.dry_run, "episodes": episodes,
-              "success_rate": (sum(judged) / len(judged)) if judged else None}
-    if o.dry_run:
+              "success_rate": (sum(judged) / len(judged)) if judged else None,
+              "stopped": stopped[1] if stopped else None}
+    if o.dry_run and printer is not None:
         report["commands_printed"] = len(printer.commands)
+    status.update("stopped" if stopped else "done", stopped=stopped[1] if stopped else None)
     print(json.dumps(report), file=out or sys.stdout, flush=True)
+    if stopped is not None:
+        index, cause = stopped
+        where = next((f"; the episode is in {e['file']}" for e in episodes if e["episode"] == index and e.get("file")),
+                     "")
+        raise UserError(f"episode {index} stopped by the safety layer: {cause}{where}")
     return report
+
+
+def _hook_estop(estop: EStop, options: DeployOptions) -> None:
+    """SIGINT (only the main thread may install it) and, on a terminal, the keys trigger the e-stop."""
+    if threading.current_thread() is threading.main_thread():
+        estop.install_sigint()
+    if options.keyboard and sys.stdin is not None and sys.stdin.isatty():
+        estop.watch_keyboard()
+        print("manyhands deploy: Space, q or Esc here (or Ctrl-C) is an emergency stop", file=sys.stderr, flush=True)
+
+
+def _stopper(robot) -> Callable[[str], None]:
+    """An e-stop callback that stops ``robot``."""
+    def stop(source: str) -> None:
+        robot.stop()
+    return stop
 
 
 def _hardware(setup: Setup, index: int):

@@ -166,7 +166,6 @@ class SafeRobot:
         self.clock = clock
         self.events: deque[Event] = deque(maxlen=10000)
         self.estop = estop or EStop()
-        self.estop.add(self._on_estop)
         self._arm = _Part(np.asarray(c.arm_lower, float), np.asarray(c.arm_upper, float))
         self._hand = _Part(np.asarray(c.hand_lower, float), np.asarray(c.hand_upper, float))
         self._lock = threading.RLock()  # re-entrant: a stop may come from a signal handler in this thread
@@ -184,6 +183,8 @@ class SafeRobot:
         if watchdog:
             self._watcher = threading.Thread(target=self._watch, name="manyhands-watchdog", daemon=True)
             self._watcher.start()
+        # Last: an e-stop already triggered stops this robot at once (add() calls back then).
+        self.estop.add(self._on_estop)
 
     @staticmethod
     def _init_part(part: _Part, q: np.ndarray, now: float) -> None:
@@ -254,7 +255,8 @@ class SafeRobot:
             self.robot.stop()
 
     def close(self) -> None:
-        """End the watchdog thread (the robot is left as it is)."""
+        """End the watchdog thread and leave the e-stop (the robot is left as it is)."""
+        self.estop.remove(self._on_estop)
         self._watch_stop.set()
         if self._watcher is not None:
             self._watcher.join(timeout=1.0)
@@ -383,6 +385,8 @@ class EStop:
     _callbacks: list = field(default_factory=list)
     _event: threading.Event = field(default_factory=threading.Event)  # set on trigger
     _done: threading.Event = field(default_factory=threading.Event)  # set once every callback ran
+    _closed: threading.Event = field(default_factory=threading.Event)  # set by close(): the key watcher ends
+    _keys: threading.Thread | None = None
     _previous_sigint: object = None
 
     @property
@@ -391,8 +395,17 @@ class EStop:
         return self._event.is_set()
 
     def add(self, callback: Callable[[str], None]) -> None:
-        """Call ``callback(source)`` on trigger."""
+        """Call ``callback(source)`` on trigger; at once if it was triggered already (what it guards must stop)."""
         self._callbacks.append(callback)
+        if self._event.is_set():
+            callback(self.reason or "e-stop")
+
+    def remove(self, callback: Callable[[str], None]) -> None:
+        """Stop calling ``callback`` (its robot is gone); unknown callbacks are ignored."""
+        try:
+            self._callbacks.remove(callback)
+        except ValueError:
+            pass
 
     def trigger(self, source: str, background: bool = False) -> None:
         """Stop everything now (``background``: from a thread of its own, as a signal handler needs)."""
@@ -402,7 +415,7 @@ class EStop:
         self._event.set()  # first, so every later command is refused at once
 
         def run() -> None:
-            for callback in self._callbacks:
+            for callback in list(self._callbacks):  # a copy: a robot may leave (remove) meanwhile
                 try:
                     callback(source)
                 except Exception as exc:  # noqa: BLE001 -- one failing must not keep the others going
@@ -446,16 +459,27 @@ class EStop:
         fd = sys.stdin.fileno() if fd is None else fd
         thread = threading.Thread(target=self._read_keys, args=(fd, keys), name="manyhands-estop-keys", daemon=True)
         thread.start()
+        self._keys = thread
         return thread
+
+    def close(self) -> None:
+        """End the hooks: the key watcher (its terminal back as it was) and the SIGINT handler; a trigger stays."""
+        self._closed.set()
+        self.uninstall_sigint()
+        if self._keys is not None and self._keys is not threading.current_thread():
+            self._keys.join(timeout=1.0)
 
     def _read_keys(self, fd: int, keys: str) -> None:
         restore = _cbreak(fd)
         try:
-            while not self.triggered:
+            while not self.triggered and not self._closed.is_set():
                 ready, _, _ = select.select([fd], [], [], 0.05)
                 if not ready:
                     continue
-                chunk = os.read(fd, 64)
+                try:
+                    chunk = os.read(fd, 64)
+                except OSError:  # the terminal went away (a closed pty reads as EIO)
+                    return
                 if not chunk:
                     return  # end of input: no keyboard to watch
                 if any(k in chunk.decode("latin-1") for k in keys):

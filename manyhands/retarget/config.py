@@ -7,7 +7,7 @@ scale the source; the rest is grouped by concern:
 * ``solver`` (:class:`SolverConfig`): smoothness and the offline per-frame solver;
 * ``online`` (:class:`OnlineConfig`): the live solver's limits per frame;
 * ``pinch`` (:class:`PinchConfig`): the DexPilot cost's pinch switching;
-* ``root`` (:class:`RootConfig`): root slack of a flying hand, the arm's origin;
+* ``root`` (:class:`RootConfig`): root slack of a flying hand, the arm's origin and wrist pose weight;
 * ``object_clearance`` (:class:`ClearanceConfig`): the offline object-clearance term;
 * ``contact`` (:class:`ContactConfig`): the offline contact-preserving term.
 
@@ -148,7 +148,7 @@ class PinchConfig:
 
 @dataclass(frozen=True)
 class RootConfig:
-    """The root: a flying hand's slack off the wrist anchor, an arm-mounted hand's origin."""
+    """The root: a flying hand's slack off the wrist anchor, an arm-mounted hand's origin and wrist pose weight."""
 
     # How far the palm may shift (m, per root-frame axis) off where the wrist and
     # palm_offset put it, so that a hand whose fingers cannot curl like the
@@ -156,11 +156,15 @@ class RootConfig:
     slack: float = 0.0
     slack_weight: float = 1.0  # cost of the shift per m^2, on the keypoint errors' scale
     # Arm-mounted hands: the source world origin in the arm base frame (m); None:
-    # shift so that the first frame's root pose lands at the arm's home position.
+    # shift so that the first frame's root pose lands at the arm's start (home) pose.
     arm_origin: tuple[float, float, float] | None = None
+    # Arm-mounted hands (one chain with the fingers): the weight of each of the four root
+    # frame points, per m^2 as a fingertip's 1 -- high, so the wrist follows the operator's
+    # as a flying root does, while limits and reach still trade off against the keypoints.
+    arm_pose_weight: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in ("slack", "slack_weight"):
+        for name in ("slack", "slack_weight", "arm_pose_weight"):
             _check(getattr(self, name) >= 0, f"RetargetConfig.root.{name} must be >= 0, got {getattr(self, name)}")
         _check(self.arm_origin is None or len(self.arm_origin) == 3, "RetargetConfig.root.arm_origin is a 3-vector")
 

@@ -26,6 +26,15 @@ from manyhands.errors import UserError
 from manyhands.retarget.clearance import OBSTACLE_TYPE, ObstacleGeom, add_obstacles
 from manyhands.robots.base import RobotHand
 
+# Sites on the root body at its origin and at ``frame_length`` along each of its axes: matched to the
+# wrist pose's four points, they make an arm-mounted hand's wrist pose keypoint rows like any other.
+WRIST_FRAME_SITES = ("wrist_frame_o", "wrist_frame_x", "wrist_frame_y", "wrist_frame_z")
+
+
+def wrist_frame_offsets(length: float) -> np.ndarray:
+    """The four wrist-frame points (4, 3) in the root body's frame: its origin, then ``length`` along x, y, z."""
+    return np.vstack([np.zeros(3), length * np.eye(3)])
+
 
 def _resolve_couplings(hand: RobotHand, names: Sequence[str]) -> dict[str, tuple[str, float, float]]:
     """Map every coupled joint to (free master, multiplier, offset), following chains of couplings."""
@@ -58,21 +67,26 @@ class HandKinematics:
         include_root: bool = False,
         root_slack: float = 0.0,
         obstacles: tuple[int, Sequence[ObstacleGeom], float] | None = None,
+        frame_length: float = 0.0,
     ) -> None:
         self.hand = hand
         # obstacles = (number of bodies, geoms, margin): mocap copies of an object
         # beside the hand, for the clearance rows (see manyhands.retarget.clearance).
         self.obstacle_mocap = np.zeros(0, dtype=int)
         self._moves, self._collided_at = 0, -1  # state changes so far; the one the contacts are of
-        if obstacles is None:
+        if obstacles is None and frame_length <= 0:
             self.model = hand.compile()
         else:
-            n_bodies, geoms, margin = obstacles
             spec = hand.spec.copy()
-            names = add_obstacles(spec, n_bodies, geoms, margin)
+            if frame_length > 0:  # the WRIST_FRAME_SITES, for wrist pose rows (see wrist_frame_offsets)
+                root_body = spec.body(hand.root_body)
+                for name, pos in zip(WRIST_FRAME_SITES, wrist_frame_offsets(frame_length), strict=True):
+                    root_body.add_site(name=name, pos=pos.tolist(), group=5)
+            names = add_obstacles(spec, obstacles[0], obstacles[1], obstacles[2]) if obstacles is not None else []
             self.model = spec.compile()
-            self.obstacle_mocap = np.array([self.model.body(n).mocapid[0] for n in names], dtype=int)
-            self._obstacle_geoms = np.flatnonzero(self.model.geom_contype == OBSTACLE_TYPE)
+            if obstacles is not None:
+                self.obstacle_mocap = np.array([self.model.body(n).mocapid[0] for n in names], dtype=int)
+                self._obstacle_geoms = np.flatnonzero(self.model.geom_contype == OBSTACLE_TYPE)
         self.data = mujoco.MjData(self.model)
         self.include_root = include_root
         m = self.model
@@ -121,6 +135,9 @@ class HandKinematics:
             q0 = m.qpos0[m.joint(name).qposadr[0]]
             self.lower[k], self.upper[k] = q0 - root_slack, q0 + root_slack
         self.qpos0 = m.qpos0.copy()
+        # Which free joints are finger joints (the rest: root joints or root slack).
+        fingers = set(hand.all_finger_joints)
+        self.finger_mask = np.array([name in fingers for name in self.free_names], dtype=bool)
         self.site_names = tuple(sites)
         self.site_ids = np.array([m.site(s).id for s in self.site_names], dtype=int)
         self._jac = np.zeros((3 * len(self.site_ids), m.nv))

@@ -249,7 +249,9 @@ class KeypointProblem:
 
     Each residual row i is ``f[task_i] - f[origin_i] - target_i`` (origin -1: no
     origin, the row matches a position), with the robot keypoints ``f`` in the
-    root frame. Weights may change per frame (a pinch term does).
+    root frame. Weights may change per frame (a pinch term does). An arm-mounted
+    hand's kinematics built with its root (the arm joints) makes x the whole chain
+    and the frame the arm base's (:mod:`manyhands.retarget.trajectory`).
     """
 
     def __init__(
@@ -262,9 +264,10 @@ class KeypointProblem:
         slack_weight: float = 1.0,
         clearance_weight: float = 0.0,
     ) -> None:
-        if kin.include_root:
+        if kin.include_root and kin.hand.mounting != "arm":
             raise UserError(
-                "KeypointProblem works over finger joints; build the kinematics without the root"
+                "KeypointProblem works over finger joints (a flying root follows the wrist); build the "
+                "kinematics without the root"
             )
         self.kin = kin
         self.alpha = float(alpha)
@@ -274,9 +277,13 @@ class KeypointProblem:
         if not (len(self.origin) == len(self.task) == len(self.weights)):
             raise UserError("task, origin and weights must have one entry per residual row")
         # The root stays at qpos0, so the world <-> root-frame map is fixed; the compiled
-        # kinematics works in the root frame directly.
+        # kinematics works in the root frame directly. An arm-mounted hand with its arm
+        # joints among x is one chain from the arm's base (a fixed top-level body) to the
+        # fingertips: its frame is the arm base frame.
         kin.reset()
         root = kin.model.body(kin.hand.root_body).id
+        if kin.include_root:
+            root = int(kin.model.body_rootid[root])
         self.root_pos = kin.data.xpos[root].copy()
         self.root_rot = kin.data.xmat[root].reshape(3, 3).copy()
         self.tree = KinematicTree(kin.model, root, kin.qpos_adr, kin.expand, kin.offset, kin.site_ids)
@@ -454,19 +461,22 @@ class KeypointProblem:
             damping=min(max(lam, _DAMPING_MIN), _DAMPING_MAX), root=current.root,
         )
 
-    def cold_starts(self) -> list[np.ndarray]:
+    def cold_starts(self, base: np.ndarray | None = None) -> list[np.ndarray]:
         """Starting points for a frame with no usable warm start: the rest pose, half and fully curled.
 
         Position costs have local minima across the bounds: from a flat hand, a fist's
         fingertips lie behind the fingers, where flexing first moves the tips away, and
         the solver stalls with the distal joints hyperextended. Starting also from
         curled poses (a fraction of the way from the rest pose to the upper bounds)
-        reaches the fist's basin.
+        reaches the fist's basin. Only the fingers start over: root slack starts at no
+        shift, an arm's joints where ``base`` has them (default: qpos0).
         """
-        x0 = self.kin.default_free()
-        # Curl the fingers only: root slack starts at no shift.
-        hi = np.where(np.isfinite(self.kin.upper) & (self.prior == 0), self.kin.upper, x0)
-        return [x0] + [self.kin.clip(x0 + f * (hi - x0)) for f in (0.4, 0.8)]
+        kin = self.kin
+        x0 = kin.default_free()
+        if base is not None:
+            x0 = np.where(kin.finger_mask, x0, kin.clip(np.asarray(base, dtype=float)))
+        hi = np.where(np.isfinite(kin.upper) & kin.finger_mask, kin.upper, x0)
+        return [x0] + [kin.clip(x0 + f * (hi - x0)) for f in (0.4, 0.8)]
 
     def solve_multistart(
         self,

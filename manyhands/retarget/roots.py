@@ -2,8 +2,11 @@
 
 Every hand's root body frame *is* the human wrist frame. A flying root's joints
 (three slides, then x-y-z hinges: :func:`manyhands.geometry.mat_to_euler_xyz`)
-place it at a pose directly; an arm-mounted hand reaches the pose through damped
-least-squares IK of its six arm joints (:class:`ArmIK`), warm-started frame to frame.
+place it at a pose directly; :class:`ArmIK` reaches a root pose through damped
+least-squares IK of an arm's six joints alone. (The offline translation solves an
+arm-mounted hand's arm and fingers as one chain instead, so that limits and reach trade
+off against the keypoints and the arm stays on its start branch:
+:mod:`manyhands.retarget.trajectory`.)
 """
 
 from __future__ import annotations

@@ -2,10 +2,20 @@
 
 The root: a flying hand's root follows the source wrist frame (every hand's root
 body frame *is* the human wrist frame) shifted so that the robot's palm centre
-plus ``config.palm_offset`` lands on the source palm centre; an arm-mounted hand
-gets that root pose through arm IK (:mod:`manyhands.retarget.roots`). The fingers
-are solved in the root frame (:class:`~manyhands.retarget.problem.KeypointProblem`),
+plus ``config.palm_offset`` lands on the source palm centre, and the fingers are
+solved in the root frame (:class:`~manyhands.retarget.problem.KeypointProblem`),
 each frame warm-started from the previous one, with the previous frame's damping.
+
+An arm-mounted hand whose root is solved (``include_root``) is one chain: its arm
+joints are more joints of the same objective, in the arm base frame. The rows are
+the keypoints (the same palm-anchored targets, placed at that root pose) and the
+root pose itself, as four points of the root body (its origin and
+:data:`WRIST_FRAME_LENGTH` along each axis, weighted ``config.root.arm_pose_weight``
+each), the bounds are every joint's range, the smoothness term covers the arm
+too. The first frame starts from ``root_start`` (the task's start pose; default
+the arm's home key), so the whole trajectory stays on that arm configuration's
+branch: a separate IK per frame could swap elbow or wrist branches, which joint
+space interpolation (the action filter) turns into a swing of the whole arm.
 
 Two optional terms: root slack (``config.root.slack``) adds the flying root's
 three translations to x, within a box about the wrist-anchored position and with
@@ -31,10 +41,14 @@ from manyhands.retarget.clearance import ObjectTrack
 from manyhands.retarget.config import RetargetConfig
 from manyhands.retarget.contacts import contact_targets
 from manyhands.retarget.keypoints import SourceKeypoints, as_source, palm_anchored_targets
-from manyhands.retarget.kinematics import HandKinematics
+from manyhands.retarget.kinematics import WRIST_FRAME_SITES, HandKinematics, wrist_frame_offsets
 from manyhands.retarget.problem import DAMPING_START, KeypointProblem
-from manyhands.retarget.roots import ArmIK, flying_root_qpos
+from manyhands.retarget.roots import flying_root_qpos
 from manyhands.robots.base import RobotHand
+
+# An arm-mounted hand's root pose rows: its four frame points lie this far apart (m), so a
+# rotation of 1 rad moves the axis points by about 0.1 m (ArmIK's 0.1 m per rad, as before).
+WRIST_FRAME_LENGTH = 0.1
 
 
 @dataclass
@@ -66,20 +80,30 @@ def contact_rows(config: RetargetConfig, objects: ObjectTrack | None) -> list[tu
     return [(landmarks.index(lm), f) for f, lm in enumerate(objects.contact_landmarks) if lm in landmarks]
 
 
-def position_problem(hand: RobotHand, config: RetargetConfig, objects: ObjectTrack | None = None) -> KeypointProblem:
+def position_problem(
+    hand: RobotHand, config: RetargetConfig, objects: ObjectTrack | None = None, chain: bool = False
+) -> KeypointProblem:
     """The offline problem: every config keypoint matched in position (root frame), the object kept clear of,
     and -- when the track has the operator's fingertip contacts -- one more row per fingertip for the
-    contact term (weight 0 until a frame's contact sets it, see :mod:`manyhands.retarget.contacts`)."""
-    sites = tuple(s for s, _ in config.keypoints)
+    contact term (weight 0 until a frame's contact sets it, see :mod:`manyhands.retarget.contacts`).
+
+    ``chain`` (arm-mounted hands): the arm joints join x and the frame is the arm base's; four rows
+    after the keypoints match the root pose (:data:`~manyhands.retarget.kinematics.WRIST_FRAME_SITES`)."""
+    if chain and hand.mounting != "arm":
+        raise UserError(f"hand {hand.name!r}: only an arm-mounted hand is retargeted as one chain")
+    sites = tuple(s for s, _ in config.keypoints) + (WRIST_FRAME_SITES if chain else ())
     obstacles = None
     clearance = config.object_clearance
     if objects is not None and clearance.margin > 0:
         obstacles = (len(objects.bodies), objects.geoms, clearance.margin)
-    kin = HandKinematics(hand, sites, root_slack=config.root.slack, obstacles=obstacles)
-    k = len(sites)
+    # Root slack is refused for an arm (HandKinematics says so): its wrist pose weight gives the palm the room.
+    kin = HandKinematics(hand, sites, include_root=chain, root_slack=config.root.slack, obstacles=obstacles,
+                         frame_length=WRIST_FRAME_LENGTH if chain else 0.0)
+    k = len(config.keypoints)
     rows = contact_rows(config, objects)
-    weights = [config.weight_of(lm) for _, lm in config.keypoints] + [0.0] * len(rows)
-    task = list(range(k)) + [kp for kp, _ in rows]
+    frame = [config.root.arm_pose_weight] * len(WRIST_FRAME_SITES) if chain else []
+    weights = [config.weight_of(lm) for _, lm in config.keypoints] + frame + [0.0] * len(rows)
+    task = list(range(k + len(frame))) + [kp for kp, _ in rows]
     return KeypointProblem(
         kin, task, [-1] * len(task), weights, config.solver.alpha, config.root.slack_weight, clearance.weight
     )
@@ -106,6 +130,7 @@ def retarget_trajectory(
     wrist_rot: np.ndarray | None = None,
     include_root: bool | None = None,
     objects: ObjectTrack | None = None,
+    root_start: np.ndarray | None = None,
 ) -> RetargetResult:
     """Retarget source keypoint tracks to a hand, frame by frame, warm-started and smoothed.
 
@@ -114,9 +139,10 @@ def retarget_trajectory(
     (T, 3) / ``wrist_rot`` (T, 3, 3) give the wrist pose; without it the wrist
     frame is fitted to the palm landmarks. ``include_root`` (default: whether a
     wrist pose was given) also solves the root joints (flying: from the wrist
-    pose; arm: by IK), which then lead ``q``. ``objects`` (same frames and world as
+    pose; arm: as one chain with the fingers), which then lead ``q``. ``objects`` (same frames and world as
     the source, which then needs its wrist pose) adds the object-clearance term of
-    :mod:`manyhands.retarget.clearance`.
+    :mod:`manyhands.retarget.clearance`. ``root_start``: an arm-mounted hand's arm
+    joints the first frame starts from (default: the hand's home key).
     """
     from manyhands.robots.registry import build_hand
 
@@ -125,97 +151,109 @@ def retarget_trajectory(
     src = as_source(source, names, wrist_pos, wrist_rot)
     if include_root is None:
         include_root = src.has_wrist
+    chain = bool(include_root) and hand.mounting == "arm"
     landmarks = tuple(lm for _, lm in config.keypoints)
     sites = tuple(s for s, _ in config.keypoints)
     if objects is not None and not src.has_wrist:
         raise UserError("object clearance needs the wrist pose (the object is placed relative to it)")
     if objects is not None and objects.n_frames != src.n_frames:
         raise UserError(f"the object track has {objects.n_frames} frames, the source {src.n_frames}")
-    problem = position_problem(hand, config, objects)
+    problem = position_problem(hand, config, objects, chain=chain)
     kin = problem.kin
+    k = len(sites)
 
-    x_default = kin.default_free()
+    x_start = kin.default_free()
+    if chain:
+        x_start = _arm_start(kin, root_start)
+        # The palm anchor in the root body's frame, with the fingers at rest.
+        rest = np.where(kin.finger_mask, kin.default_free(), x_start)
+        root_pos0, root_rot0 = _root_pose(kin, rest)
+        palm_local = (kin.positions(rest)[landmarks.index("palm")] - root_pos0) @ root_rot0
+    else:
+        palm_local = problem.local_positions(x_start)[landmarks.index("palm")]
     # The source palm centre maps to the robot palm site plus the per-hand offset.
-    anchor = problem.local_positions(x_default)[landmarks.index("palm")] + np.asarray(config.palm_offset)
+    anchor = palm_local + np.asarray(config.palm_offset)
     local = src.local()
     targets = palm_anchored_targets(local, landmarks, anchor, config.scale)
     n_frames = src.n_frames
-    # Per frame: the keypoint rows, then the contact rows (the touched point where a fingertip touched).
+    info: dict = {"scale": config.scale}
     rows = contact_rows(config, objects)
-    row_targets, row_weights = targets, np.tile(problem.weights, (n_frames, 1))
+    if chain:
+        w_pos, w_rot = src.wrist()
+        root_pos = w_pos + np.einsum("tij,tj->ti", w_rot, local["palm"] - anchor)  # the root as the wrist puts it
+        arm_origin = config.root.arm_origin
+        origin = root_pos0 - root_pos[0] if arm_origin is None else np.asarray(arm_origin, dtype=float)
+        root_pos = root_pos + origin
+        info["arm_origin"] = origin.tolist()
+        targets = root_pos[:, None, :] + np.einsum("tij,tkj->tki", w_rot, targets)  # arm base frame from here on
+        frame_targets = root_pos[:, None, :] + np.einsum("tij,kj->tki", w_rot, wrist_frame_offsets(WRIST_FRAME_LENGTH))
+        row_targets = np.concatenate([targets, frame_targets], axis=1)
+        if objects is not None:
+            objects = objects.moved(np.eye(3), origin)
+    else:
+        row_targets = targets
+    # Per frame: the keypoint rows (and the root pose rows of a chain), then the contact rows (the touched
+    # point where a fingertip touched).
+    row_weights = np.tile(problem.weights, (n_frames, 1))
     n_contact_frames = 0
     if rows:
-        w_pos, w_rot = src.wrist()
-        anchored = w_pos + np.einsum("tij,tj->ti", w_rot, local["palm"] - anchor)
-        touched = contact_targets(objects.contact_points[:, [f for _, f in rows]], anchored, w_rot)
+        picked = objects.contact_points[:, [f for _, f in rows]]
+        if chain:
+            touched = picked
+        else:
+            w_pos, w_rot = src.wrist()
+            anchored = w_pos + np.einsum("tij,tj->ti", w_rot, local["palm"] - anchor)
+            touched = contact_targets(picked, anchored, w_rot)
         on = np.isfinite(touched).all(axis=2)  # (T, C)
-        row_targets = np.concatenate([targets, np.where(on[..., None], touched, targets[:, [k for k, _ in rows]])],
-                                     axis=1)
-        row_weights[:, len(landmarks):] = np.where(on, config.contact.weight, 0.0)
+        row_targets = np.concatenate(
+            [row_targets, np.where(on[..., None], touched, targets[:, [kp for kp, _ in rows]])], axis=1
+        )
+        row_weights[:, len(problem.weights) - len(rows):] = np.where(on, config.contact.weight, 0.0)
         n_contact_frames = int(on.any(axis=1).sum())
     xs = np.empty((n_frames, kin.n_free))
     iterations = np.empty(n_frames, dtype=int)
     frame_ms = np.empty(n_frames)
-    local_err = np.empty((n_frames, len(sites)))
+    site_err = np.empty((n_frames, len(kin.site_names)))
     shift = np.zeros((n_frames, 3))  # root slack: the palm's shift off the wrist anchor, root frame
     required = np.full(n_frames, np.nan)
     if len(kin.obstacle_mocap):
-        objects = _objects_in_rest_frame(objects, src, local["palm"] - anchor, problem)
+        if not chain:
+            objects = _objects_in_rest_frame(objects, src, local["palm"] - anchor, problem)
         required = objects.required(config.object_clearance.margin)
-    solver = config.solver
-    limits = {"tol": solver.tol, "rtol": solver.rtol}
-    damping = DAMPING_START  # carried from frame to frame (see KeypointProblem.solve)
-    x_prev: np.ndarray | None = None
-    rms_prev = np.inf
+    sol, rms_prev = None, np.inf
     for t in range(n_frames):
         start = time.perf_counter()
         frame_required = None
         if len(kin.obstacle_mocap):
             kin.set_obstacle_poses(objects.body_pos[t], objects.body_rot[t])
             frame_required = None if np.isnan(required[t]) else float(required[t])
-        frame_targets, frame_weights = row_targets[t], row_weights[t]
-        weight_sum = float(frame_weights.sum())
-        if x_prev is None:
-            sol = problem.solve_multistart(
-                problem.cold_starts(), frame_targets, None, frame_weights, required=frame_required,
-                damping=damping, max_iters=solver.cold_iters, **limits,
-            )
-        else:
-            sol = problem.solve(
-                x_prev, frame_targets, x_prev, frame_weights, required=frame_required, damping=damping,
-                max_iters=solver.max_iters, **limits,
-            )
-            rms = np.sqrt(sol.cost / weight_sum)
-            if rms > solver.rescue_error and rms > 1.5 * rms_prev:
-                # The error jumped: the source did, and the warm start may sit in a poor basin
-                # (see KeypointProblem.cold_starts); try the cold starts too, keep the best.
-                rescue = problem.solve_multistart(
-                    problem.cold_starts(), frame_targets, x_prev, frame_weights, required=frame_required,
-                    damping=sol.damping, max_iters=solver.cold_iters, **limits,
-                )
-                if rescue.cost < sol.cost:
-                    rescue.iterations += sol.iterations
-                    sol = rescue
-                else:
-                    sol.damping = rescue.damping  # the damping carries on from the last solve, as it always has
-        damping = sol.damping
+        sol = _solve_frame(problem, config, row_targets[t], row_weights[t], sol, rms_prev, frame_required,
+                           x_start if chain else None)
+        rms_prev = np.sqrt(sol.cost / float(row_weights[t].sum()))
         frame_ms[t] = 1e3 * (time.perf_counter() - start)
         xs[t], iterations[t] = sol.x, sol.iterations
-        rms_prev = np.sqrt(sol.cost / weight_sum)
-        local_err[t] = np.linalg.norm(sol.positions - targets[t], axis=1)
+        site_err[t] = np.linalg.norm(sol.positions - row_targets[t, :len(kin.site_names)], axis=1)
         shift[t] = sol.root
-        x_prev = sol.x
-    n_slide = len(kin.slide_names)
-    q_fingers = kin.full(xs)[:, n_slide:]
-    finger_names = kin.joint_names[n_slide:]
-
-    info: dict = {"scale": config.scale}
-    if n_slide:
+    if kin.slide_names:
         info["max_root_shift_mm"] = float(1e3 * np.abs(shift).max())
     if len(kin.obstacle_mocap):
         info["clearance_frames"] = int(np.isfinite(required).sum())
     if rows:
         info["contact_frames"] = n_contact_frames
+    if chain:
+        pos_err, rot_err = _root_pose_errors(kin, xs, root_pos, w_rot)
+        info.update(max_wrist_error_mm=float(1e3 * pos_err.max(initial=0.0)),
+                    max_wrist_error_deg=float(np.degrees(rot_err.max(initial=0.0))),
+                    # 6D pose error as ArmIK measured it (m, 0.1 m per rad).
+                    max_ik_error=float(np.sqrt(pos_err**2 + (WRIST_FRAME_LENGTH * rot_err) ** 2).max(initial=0.0)))
+        return RetargetResult(
+            kin.full(xs), kin.joint_names, site_err[:, :k], landmarks, sites, iterations, frame_ms, config, True,
+            info,
+        )
+    local_err = site_err[:, :k]
+    n_slide = len(kin.slide_names)
+    q_fingers = kin.full(xs)[:, n_slide:]
+    finger_names = kin.joint_names[n_slide:]
     if not include_root:
         return RetargetResult(
             q_fingers, finger_names, local_err, landmarks, sites, iterations, frame_ms, config, False, info
@@ -227,24 +265,7 @@ def retarget_trajectory(
     world_targets = anchored[:, None, :] + np.einsum("tij,tkj->tki", w_rot, targets)
     root_pos = anchored + np.einsum("tij,tj->ti", w_rot, shift)
     full = HandKinematics(hand, sites, include_root=True)
-    n_root = len(hand.root_joints)
-    if hand.mounting == "arm":
-        ik = ArmIK(hand)
-        home_pos, _ = ik.home_root_pose()
-        arm_origin = config.root.arm_origin
-        origin = home_pos - root_pos[0] if arm_origin is None else np.asarray(arm_origin)
-        root_pos = root_pos + origin
-        world_targets = world_targets + origin
-        q_root = np.empty((n_frames, n_root))
-        pose_err = np.empty(n_frames)
-        x_full = ik.home.copy()
-        for t in range(n_frames):
-            x_full[n_root:] = xs[t]
-            x_full, pose_err[t] = ik.track(x_full, root_pos[t], w_rot[t], max_iters=100 if t == 0 else 30)
-            q_root[t] = x_full[:n_root]
-        info.update(arm_origin=origin.tolist(), max_ik_error=float(pose_err.max()))
-    else:
-        q_root = flying_root_qpos(full, root_pos, w_rot)
+    q_root = flying_root_qpos(full, root_pos, w_rot)
     q = np.concatenate([q_root, q_fingers], axis=1)
     world_err = np.empty_like(local_err)
     for t in range(n_frames):
@@ -252,3 +273,70 @@ def retarget_trajectory(
     return RetargetResult(
         q, full.joint_names, world_err, landmarks, sites, iterations, frame_ms, config, True, info
     )
+
+
+def _solve_frame(problem: KeypointProblem, config: RetargetConfig, targets: np.ndarray, weights: np.ndarray,
+                 previous, rms_prev: float, required: float | None, base: np.ndarray | None):
+    """One frame: cold starts for the first, else warm-started from the previous frame's solution (cold
+    starts too when the weighted RMS error jumped past ``rms_prev``, the previous frame's); ``base``: the
+    non-finger joints the first frame's cold starts keep (an arm's)."""
+    solver = config.solver
+    limits = {"tol": solver.tol, "rtol": solver.rtol}
+    weight_sum = float(weights.sum())
+    if previous is None:
+        return problem.solve_multistart(
+            problem.cold_starts(base), targets, None, weights, required=required,
+            damping=DAMPING_START, max_iters=solver.cold_iters, **limits,
+        )
+    x_prev = previous.x
+    sol = problem.solve(
+        x_prev, targets, x_prev, weights, required=required, damping=previous.damping,
+        max_iters=solver.max_iters, **limits,
+    )
+    rms = np.sqrt(sol.cost / weight_sum)
+    if rms > solver.rescue_error and rms > 1.5 * rms_prev:
+        # The error jumped: the source did, and the warm start may sit in a poor basin
+        # (see KeypointProblem.cold_starts); try the cold starts too (an arm's joints kept), keep the best.
+        rescue = problem.solve_multistart(
+            problem.cold_starts(x_prev if base is not None else None), targets, x_prev, weights,
+            required=required, damping=sol.damping, max_iters=solver.cold_iters, **limits,
+        )
+        if rescue.cost < sol.cost:
+            rescue.iterations += sol.iterations
+            sol = rescue
+        else:
+            sol.damping = rescue.damping  # the damping carries on from the last solve, as it always has
+    return sol
+
+
+def _arm_start(kin: HandKinematics, root_start: np.ndarray | None) -> np.ndarray:
+    """The free vector an arm-mounted chain starts from: ``root_start`` (or the home key) for the arm."""
+    import mujoco
+
+    m = kin.model
+    key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "home")
+    qpos = m.key_qpos[key] if key >= 0 else m.qpos0
+    x = kin.clip(kin.free(qpos[kin.qpos_adr]))
+    if root_start is not None:
+        arm = np.asarray(root_start, dtype=float).reshape(-1)
+        n_root = len(kin.hand.root_joints)
+        if arm.shape != (n_root,) or not np.all(np.isfinite(arm)):
+            raise UserError(f"root_start: expected {n_root} finite arm joint values, got {arm.tolist()}")
+        x[:n_root] = kin.clip(np.r_[arm, x[n_root:]])[:n_root]
+    return x
+
+
+def _root_pose(kin: HandKinematics, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The root body's pose at free vector x (world of the hand model = the arm base frame)."""
+    kin.positions(x)
+    return kin.body_pose(kin.hand.root_body)
+
+
+def _root_pose_errors(kin: HandKinematics, xs: np.ndarray, root_pos: np.ndarray, root_rot: np.ndarray):
+    """Per frame, the root body's position error (m) and rotation error (rad) against the target poses."""
+    pos_err, rot_err = np.empty(len(xs)), np.empty(len(xs))
+    for t, x in enumerate(xs):
+        pos, rot = _root_pose(kin, x)
+        pos_err[t] = np.linalg.norm(pos - root_pos[t])
+        rot_err[t] = np.arccos(np.clip((np.trace(root_rot[t].T @ rot) - 1.0) / 2.0, -1.0, 1.0))
+    return pos_err, rot_err

@@ -156,13 +156,28 @@ def retarget_source(source: SourceTrajectory, env, robot: RobotModel, config=Non
     That optimizer works on the hand alone (its root body at the hand model's
     own rest pose), the source lives in the task scene, whose root body sits
     at the task's start wrist pose: the tracks are moved into the hand model's
-    frame first, so the root joint values it returns are the scene's too.
+    frame first, so the root joint values it returns are the scene's too. An
+    arm-mounted hand's frame is its arm's base (the scene stands and turns it;
+    the hand model has it at the origin), with no further shift; its arm starts
+    from the joints ``env`` holds now (its reset pose).
     """
+    from dataclasses import replace
+
+    from manyhands.retarget.config import RetargetConfig
     from manyhands.retarget.trajectory import retarget_trajectory
 
     hand = env.hand
-    o_s, r_s = _root_rest_pose(env.model, hand.root_body)
-    o_h, r_h = _root_rest_pose(_hand_model(hand), hand.root_body)
+    root_start = None
+    frame_body = hand.root_body
+    if hand.mounting == "arm":
+        model = env.model
+        frame_body = model.body(int(model.body_rootid[model.body(hand.root_body).id])).name
+        root_start = env.data.qpos[[model.joint(j).qposadr[0] for j in hand.root_joints]].copy()
+        config = (config or RetargetConfig(hand=hand.name)).resolve(hand)
+        if config.root.arm_origin is None:  # the scene's frame is the arm base's: no shift to the home pose
+            config = replace(config, root=replace(config.root, arm_origin=(0.0, 0.0, 0.0)))
+    o_s, r_s = _root_rest_pose(env.model, frame_body)
+    o_h, r_h = _root_rest_pose(_hand_model(hand), frame_body)
     turn = r_h @ r_s.T  # scene world -> hand-model world
 
     def move(p: np.ndarray) -> np.ndarray:
@@ -173,6 +188,7 @@ def retarget_source(source: SourceTrajectory, env, robot: RobotModel, config=Non
     result = retarget_trajectory(
         keypoints, hand, config, wrist_pos=move(source.wrist_pos),
         wrist_rot=np.einsum("ij,tjk->tik", turn, source.wrist_rot), include_root=True, objects=objects,
+        root_start=root_start,
     )
     index = {name: i for i, name in enumerate(result.joint_names)}
     missing = [n for n in robot.joint_names if n not in index]
@@ -254,12 +270,12 @@ def translate_episode(path: str | Path, hand: str, config: TranslateConfig | Non
     raw = env.unwrapped
 
     t0 = time.perf_counter()
+    env.reset(seed=meta.seed)  # before retargeting: an arm starts from the reset pose
     hand_config = config.task_retarget.get(meta.task, {}).get(hand) or config.retarget.get(hand)
     q, kp_error = retarget_source(source, raw, robot, _episode_config(hand_config, raw.hand, meta))
     timings["retarget"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    env.reset(seed=meta.seed)
     # The replay starts from the env's reset pose, not from the first retargeted
     # frame: make that the trajectory's first frame so the filter leads from it.
     q = q.copy()

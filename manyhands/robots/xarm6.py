@@ -142,9 +142,14 @@ def build_xarm6_allegro(
     hand_kwargs = {"dampratio": dampratio} | ({"kp": kp} if kp is not None else {})
     parts = add_allegro(spec, hand_root, **hand_kwargs)
     hand_root.add_site(name=EE_SITE, group=mu.GROUP_SITE, size=[0.005] * 3)
-    # The palm and the thumb base sit right on the flange.
+    # The palm and the thumb base sit right on the flange, and the thumb's proximal and
+    # medial links swing over it: our estimated wrist capsules (link5 r 40 mm, link6 r
+    # 35 mm) overlap them in most of the thumb's range (th_proximal in 95 % of random
+    # hand poses, up to 15 mm deep), which the real hand on its adapter does not. Left
+    # in, they push the thumb off every grasp (xarm6_allegro replays 15 of 20 relocate
+    # demos with them, 20 of 20 without; docs/sim2real/training.md#demos).
     for arm_link in ("link5", "link6"):
-        for hand_body in (ROOT_BODY, "th_base"):
+        for hand_body in (ROOT_BODY, "th_base", "th_proximal", "th_medial"):
             if (arm_link, hand_body) != ("link6", ROOT_BODY):  # parent-child: filtered already
                 mu.exclude(spec, arm_link, hand_body)
     if gravcomp:

@@ -14,7 +14,9 @@ pipeline's thread), and the pipeline posts its state back with
 ``call_soon_threadsafe``. Each page gets only the newest state, so a slow page
 skips states instead of queueing them.
 
-What a client sends is bounded: static paths are looked up in a table of the
+The token check, the pages and static files and the listening are
+:class:`~manyhands.web.guarded.GuardedServer`'s, which ``manyhands deploy --console``
+shares. What a client sends is bounded: static paths are looked up in a table of the
 static folder's own files (:mod:`manyhands.web.static_files`), never joined onto
 a filesystem path; text messages are bounded in size and depth before they are
 parsed; a frame whose capture time is far from the server's clock is dropped
@@ -25,27 +27,20 @@ dropped (``bad_messages``).
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import errno
-import hmac
 import json
 import logging
-import secrets
-import ssl
 import sys
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from aiohttp import WSMsgType, web
 
-from manyhands.errors import UserError
 from manyhands.web.controller import ConsoleConfig, ConsoleController
+from manyhands.web.guarded import GuardedServer, ServerOptions
 from manyhands.web.protocol import (
     MAX_FRAME_BYTES,
     BadMessage,
@@ -55,29 +50,13 @@ from manyhands.web.protocol import (
     parse_text,
 )
 from manyhands.web.source import BrowserCameraSource
-from manyhands.web.static_files import StaticFiles
 
+__all__ = ["Hub", "ServerOptions", "WebConsole"]
 log = logging.getLogger(__name__)
-COOKIE = "manyhands_token"
 SWITCH_INTERVAL_S = 0.001
-STATIC = resources.files("manyhands.web") / "static"
 OPERATOR_MAX_MSG = 1024 * 1024  # aiohttp closes a socket over this; our own 4 KiB check drops smaller ones
 # The ranges a page's own figures must be in (else the message is dropped): ms, per second, counters.
 MAX_RTT_MS, MAX_PAGE_FPS, MAX_COUNT = 60_000.0, 1_000.0, 1e12
-MAX_LOGGED_PATH = 120  # characters of a refused path that go into the log line
-
-
-@dataclass
-class ServerOptions:
-    """How the console listens and what it bounds."""
-
-    host: str = "127.0.0.1"
-    port: int = 8765
-    token: str = field(default_factory=lambda: secrets.token_urlsafe(18))
-    ssl_context: ssl.SSLContext | None = None
-    max_fps: float = 60.0  # frames arriving faster than this are dropped
-    camera_fps: float = 30.0  # the rate the pipeline assumes
-    static_dir: Path | None = None  # where the pages and scripts are (default: the package's static folder)
 
 
 class Hub:
@@ -138,39 +117,20 @@ class Hub:
         return True
 
 
-class WebConsole:
+class WebConsole(GuardedServer):
     """The server and the pipeline of one ``manyhands serve`` run."""
+
+    command = "manyhands serve"
+    index_page = "operator"
 
     def __init__(self, out_dir: Path, config: ConsoleConfig | None = None, options: ServerOptions | None = None,
                  detector_factory=None, seed: int = 0, session_config=None):
-        self.options = options or ServerOptions()
+        super().__init__(options)
         self.out_dir = Path(out_dir)
-        self._resources = contextlib.ExitStack()  # holds the static folder where the package is not on disk
-        static_dir = self.options.static_dir or self._resources.enter_context(resources.as_file(STATIC))
-        self.static = StaticFiles(static_dir)  # resolved and listed once, here
         self.source = BrowserCameraSource(fps=self.options.camera_fps)
         self.hub: Hub | None = None
-        self.loop: asyncio.AbstractEventLoop | None = None
         self.controller = ConsoleController(self.source, self.out_dir, config or ConsoleConfig(), self._post,
                                             detector_factory or _default_detector, seed, session_config)
-        self._runner: web.AppRunner | None = None
-        self._stop: asyncio.Event | None = None
-        self._thread: threading.Thread | None = None
-        self.port = self.options.port
-
-    # ------------------------------------------------------------------ addresses
-    @property
-    def scheme(self) -> str:
-        """http or https."""
-        return "https" if self.options.ssl_context is not None else "http"
-
-    def url(self, page: str, host: str | None = None, token: bool = True) -> str:
-        """The address of a page (with the token)."""
-        host = host or ("127.0.0.1" if self.options.host in ("0.0.0.0", "::") else self.options.host)
-        if ":" in host and not host.startswith("["):  # an IPv6 address goes in brackets in a URL
-            host = f"[{host}]"
-        query = f"?token={self.options.token}" if token else ""
-        return f"{self.scheme}://{host}:{self.port}/{page}{query}"
 
     # ------------------------------------------------------------------ running
     def _post(self, kind: str, payload: dict, jpeg: bytes | None) -> None:
@@ -183,139 +143,44 @@ class WebConsole:
         except RuntimeError:
             pass
 
-    def make_app(self) -> web.Application:
-        """The aiohttp application (routes and the token check)."""
-        app = web.Application(middlewares=[self._token_middleware], client_max_size=64 * 1024)
-        app.router.add_get("/", self._index)
-        app.router.add_get("/camera", self._page("camera.html"))
-        app.router.add_get("/operator", self._page("operator.html"))
-        app.router.add_get("/static/{path:.+}", self._static)
+    def add_routes(self, app: web.Application) -> None:
+        """The two pages, their websockets and the stats."""
+        app.router.add_get("/camera", self.page_route("camera.html"))
+        app.router.add_get("/operator", self.page_route("operator.html"))
         app.router.add_get("/ws/camera", self._ws_camera)
         app.router.add_get("/ws/operator", self._ws_operator)
         app.router.add_get("/api/stats", self._stats)
-        return app
+
+    def on_loop(self) -> None:
+        """The hub lives on the event loop; the token and static counters are its counters."""
+        self.hub = Hub()
+        self.counts = self.hub.counts
 
     async def serve(self, ready: threading.Event | None = None, on_listening: Callable[[], None] | None = None) -> None:
         """Listen until :meth:`request_stop` (or cancellation), then shut the pipeline down cleanly.
 
         Raises UserError (one line) if the address cannot be listened on: the port in use, no such address.
         """
-        self.loop = asyncio.get_running_loop()
-        self.hub = Hub()
-        self._stop = asyncio.Event()
-        self._runner = web.AppRunner(self.make_app(), handle_signals=False, access_log=None)
-        await self._runner.setup()
-        site = web.TCPSite(self._runner, self.options.host, self.options.port, ssl_context=self.options.ssl_context)
-        try:
-            await site.start()
-        except OSError as exc:
-            await self._runner.cleanup()
-            raise _listen_error(exc, self.options.host, self.options.port) from exc
-        if self.options.port == 0:  # an ephemeral port (tests): read back which one
-            self.port = site._server.sockets[0].getsockname()[1]  # type: ignore[union-attr]
         # The event loop (receiving frames) and the pipeline thread share the GIL: with Python's
         # default 5 ms switch interval a frame can wait that long for the other thread.
         # The interval is process-wide: the caller's value is put back when the server stops.
         previous_interval = sys.getswitchinterval()
         sys.setswitchinterval(min(previous_interval, SWITCH_INTERVAL_S))
         try:
-            self.controller.start()
-            if on_listening is not None:
-                on_listening()
-            if ready is not None:
-                ready.set()
-            try:
-                await self._stop.wait()
-            finally:
-                await self._shutdown()
+            await super().serve(ready, on_listening)
         finally:
             sys.setswitchinterval(previous_interval)
 
-    async def _shutdown(self) -> None:
-        # The pipeline first (it saves the episode in progress), then the sockets.
+    async def started(self) -> None:
+        """Start the pipeline once the port is ours."""
+        self.controller.start()
+
+    async def stopping(self) -> None:
+        """The pipeline first (it saves the episode in progress), then the sockets."""
         await asyncio.get_running_loop().run_in_executor(None, self.controller.stop)
         for ws in (self.hub.camera, self.hub.operator):
             if ws is not None and not ws.closed:
                 await ws.close(code=1001, message=b"server stopped")
-        await self._runner.cleanup()
-        self._resources.close()
-
-    def request_stop(self) -> None:
-        """Ask :meth:`serve` to stop (thread-safe)."""
-        if self.loop is not None and self._stop is not None and not self.loop.is_closed():
-            self.loop.call_soon_threadsafe(self._stop.set)
-
-    def start_in_thread(self, timeout: float = 30.0) -> WebConsole:
-        """Serve from a background thread (tests, the benchmark); returns once listening."""
-        ready = threading.Event()
-        failed: list[BaseException] = []
-
-        def run() -> None:
-            try:
-                asyncio.run(self.serve(ready))
-            except BaseException as exc:  # handed to the caller below (a port in use, say)
-                if ready.is_set():
-                    log.exception("the web console stopped")
-                failed.append(exc)
-                ready.set()
-
-        self._thread = threading.Thread(target=run, name="manyhands-web", daemon=True)
-        self._thread.start()
-        if not ready.wait(timeout):
-            raise RuntimeError("the web console did not start")
-        if failed:
-            raise failed[0]
-        return self
-
-    def stop_thread(self, timeout: float = 60.0) -> None:
-        """Stop a console started with :meth:`start_in_thread` and wait for it."""
-        self.request_stop()
-        if self._thread is not None:
-            self._thread.join(timeout)
-
-    # ------------------------------------------------------------------ http
-    def _token_ok(self, request: web.Request) -> bool:
-        given = request.query.get("token") or request.cookies.get(COOKIE) or ""
-        return hmac.compare_digest(given.encode(), self.options.token.encode())
-
-    @web.middleware
-    async def _token_middleware(self, request: web.Request, handler):
-        if not self._token_ok(request):
-            self.hub.counts["token_refused"] += 1
-            log.warning("refused %s %s: missing or wrong token", request.remote, _loggable(request.path))
-            return web.Response(status=403, text="manyhands: missing or wrong token; open the address "
-                                                 "`manyhands serve` printed (it carries the token).\n")
-        response = await handler(request)
-        if request.query.get("token") and isinstance(response, web.Response):
-            # Later requests (scripts, websockets) carry the token as a cookie, not in every URL.
-            response.set_cookie(COOKIE, self.options.token, httponly=True, samesite="Strict",
-                                secure=self.options.ssl_context is not None)
-        return response
-
-    async def _index(self, request: web.Request) -> web.Response:
-        raise web.HTTPFound(f"/operator?token={self.options.token}")
-
-    def _page(self, name: str):
-        async def handler(request: web.Request) -> web.Response:
-            """The page, never cached (it is small, and a stale one would speak an old protocol)."""
-            html = self.static.read(name)
-            if html is None:
-                raise web.HTTPNotFound()
-            return web.Response(body=html, content_type="text/html", charset="utf-8",
-                                headers={"Cache-Control": "no-store"})
-        return handler
-
-    async def _static(self, request: web.Request) -> web.Response:
-        requested = request.match_info["path"]
-        body = self.static.read(requested)  # a lookup among the folder's own files, never a path join
-        if body is None:
-            self.hub.counts["static_refused"] += 1
-            log.warning("no static file %s (asked by %s)", _loggable(requested), request.remote)
-            raise web.HTTPNotFound()
-        # The page scripts change with the package; only the pinned three.js may be cached.
-        cache = "max-age=86400" if requested.startswith("vendor/") else "no-cache"
-        return web.Response(body=body, content_type=self.static.content_type(requested),
-                            headers={"Cache-Control": cache, "X-Content-Type-Options": "nosniff"})
 
     async def _stats(self, request: web.Request) -> web.Response:
         return web.json_response(self.stats())
@@ -512,25 +377,6 @@ async def _send_quietly(ws: web.WebSocketResponse, message: dict) -> None:
         await ws.send_json(message)
     except (ConnectionError, RuntimeError):
         pass
-
-
-def _loggable(text: str) -> str:
-    """A client's path for a log line: escaped (no newlines or control characters) and cut short."""
-    shown = ascii(text[:MAX_LOGGED_PATH])
-    return shown if len(text) <= MAX_LOGGED_PATH else f"{shown}... ({len(text)} characters)"
-
-
-def _listen_error(exc: OSError, host: str, port: int) -> UserError:
-    """The one line for an address the console cannot listen on."""
-    if exc.errno == errno.EADDRINUSE:
-        return UserError(f"port {port} is in use on {host}; pass --port with another one (0 picks a free one)")
-    if exc.errno in (errno.EACCES, errno.EPERM):
-        return UserError(f"not allowed to listen on port {port} of {host} (ports below 1024 need privileges); "
-                         "pass --port 1024 or higher")
-    if exc.errno == errno.EADDRNOTAVAIL:
-        return UserError(f"cannot listen on {host}: it is not an address of this machine; pass --host 127.0.0.1, "
-                         "0.0.0.0 or one of its addresses")
-    return UserError(f"cannot listen on {host} port {port}: {exc.strerror or exc}")
 
 
 def _default_detector(hand: str):
