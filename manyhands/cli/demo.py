@@ -5,7 +5,8 @@
    teleop pipeline a camera feeds (operator-view video of the first demo);
 2. the demos are translated to Allegro, SVH and Adroit (retargeting, low-pass
    filter, inverse dynamics) and replay-checked; Minari datasets are written;
-3. a short DAPG run on Adroit (and a TRPO run of the same size for comparison);
+3. DAPG on Adroit, long enough to end with a policy that solves the task
+   (``--rl-baseline``: and TRPO, the paper's RL baseline, at the same budget);
 4. evaluation of both, a video of the learned policy;
 5. a report folder: tables, curves, videos, summary.json.
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import io
 import json
 import os
@@ -36,10 +38,18 @@ class DemoBudget:
     trajectories: int
     eval_episodes: int
     video_steps: int  # steps of the learned policy's video
+    rl_baseline: bool  # also train TRPO at the same budget (doubles the learning time)
+    successes: bool = False  # demos counts successful episodes (else episodes)
 
 
-FULL = DemoBudget(demos=20, iterations=40, trajectories=100, eval_episodes=50, video_steps=250)
-QUICK = DemoBudget(demos=3, iterations=1, trajectories=4, eval_episodes=2, video_steps=60)
+# The full budget (docs/learning/README.md#the-demo): the paper's 50 demos, and DAPG with 20
+# trajectories per update (two groups of 10 envs, one per worker). Per env step it learned faster
+# than with mjrl's 200 (more updates for the same samples), which is what brings a working policy
+# within the demo's 30 minutes on 2 cores. TRPO at the same budget would double the time, so it is a
+# flag (--rl-baseline); Table II (docs/learning) has the comparison.
+FULL = DemoBudget(demos=50, iterations=800, trajectories=20, eval_episodes=50, video_steps=250,
+                  rl_baseline=False, successes=True)
+QUICK = DemoBudget(demos=3, iterations=1, trajectories=4, eval_episodes=2, video_steps=60, rl_baseline=True)
 TRANSLATE_HANDS = ("allegro", "svh", "adroit")
 LEARN_HAND = "adroit"
 
@@ -50,6 +60,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.add_argument("--seed", type=int, default=0, help="seed of the synthetic operator and of training")
     p.add_argument("--quick", action="store_true", help="smallest budgets (a few minutes)")
+    p.add_argument("--rl-baseline", action=argparse.BooleanOptionalAction, default=None,
+                   help="also train TRPO (the RL baseline) at DAPG's budget (default: with --quick only)")
     p.set_defaults(func=run_demo)
 
 
@@ -81,6 +93,8 @@ def run_demo(args: argparse.Namespace) -> int:
     from manyhands.robots.render import render_hand
 
     budget = QUICK if args.quick else FULL
+    if args.rl_baseline is not None:
+        budget = dataclasses.replace(budget, rl_baseline=args.rl_baseline)
     out: Path = args.out.resolve()
     report_dir = out / "report"
     report_dir.mkdir(parents=True, exist_ok=True)
@@ -97,8 +111,8 @@ def run_demo(args: argparse.Namespace) -> int:
     # 1. Demonstrations through the teleop pipeline.
     t = time.perf_counter()
     demos = out / "demos"
-    collected = _call(["operator", "--task", "relocate", "--object", "tomato_soup_can", "--episodes",
-                       str(budget.demos), "--seed", str(args.seed), "--out", str(demos), "--video", "--json"])
+    collected = _call(["operator", "--task", "relocate", "--object", "tomato_soup_can",
+                       "--successes" if budget.successes else "--episodes", str(budget.demos), "--seed", str(args.seed), "--out", str(demos), "--video", "--json"])
     _stage(summary, "teleop_demos", t, episodes=collected["episodes"], successes=collected["successes"],
            success_rate=collected["success_rate"], demos_per_hour=collected["demos_per_hour"],
            video=str(demos / collected["files"]["video"]))
@@ -111,15 +125,17 @@ def run_demo(args: argparse.Namespace) -> int:
              for h, row in translated.get("hands", {}).items()}
     _stage(summary, "translation", t, hands=hands)
 
-    # 3. DAPG (and TRPO, the paper's RL baseline, at the same budget) on one hand.
+    # 3. DAPG (and, with the RL baseline, TRPO at the same budget) on one hand.
     runs = {}
     dataset = f"manyhands/relocate-tomato_soup_can-{LEARN_HAND}-v0"
-    for algo in ("dapg", "trpo"):
+    for algo in ("dapg", "trpo") if budget.rl_baseline else ("dapg",):
         t = time.perf_counter()
         run_dir = out / "runs" / f"{algo}_{LEARN_HAND}_relocate_tomato_soup_can_seed{args.seed}"
         argv = ["train", "--algo", algo, "--env", "manyhands/Relocate-v0", "--object", "tomato_soup_can",
                 "--hand", LEARN_HAND, "--seed", str(args.seed), "--iterations", str(budget.iterations),
-                "--trajectories-per-iter", str(budget.trajectories), "--out", str(run_dir), "--quiet"]
+                "--trajectories-per-iter", str(budget.trajectories), "--out", str(run_dir)]
+        if args.quick:
+            argv.append("--quiet")  # the full run shows its progress bar (on stderr): it takes most of the demo
         if algo == "dapg":
             if hands.get(LEARN_HAND, {}).get("demos", 0) == 0:
                 print(f"[demo] no replay-checked {LEARN_HAND} demos: skipping DAPG", flush=True)
