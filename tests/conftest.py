@@ -115,6 +115,24 @@ def __getattr__(name: str):
     raise AttributeError(name)
 
 
+def scripted_relocate_session(out_dir, seed: int = 0):
+    """A calibrated teleop session of the scripted operator (hand shape ``seed``) on Relocate, tomato soup can."""
+    import gymnasium as gym
+
+    import manyhands  # noqa: F401  (registers the ids)
+    from manyhands.hand.shape import HandShape
+    from manyhands.teleop.operator import ScriptedOperator
+    from manyhands.teleop.session import TeleopSession
+
+    env_id, kwargs = "manyhands/Relocate-v0", {"object": "tomato_soup_can"}
+    shape = HandShape.random(seed)
+    env = gym.make(env_id, hand="customized", hand_kwargs={"shape": shape}, **kwargs)
+    session = TeleopSession(env, ScriptedOperator("relocate", shape, seed=seed), out_dir=out_dir, env_id=env_id,
+                            env_kwargs=dict(kwargs))
+    session.calibrate()
+    return session
+
+
 def wait_until(predicate, timeout: float = 20.0, every: float = 0.05) -> bool:
     """Poll ``predicate`` until it holds (True) or ``timeout`` seconds pass (False)."""
     import time

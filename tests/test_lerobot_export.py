@@ -14,6 +14,7 @@ pytest.importorskip("pyarrow", reason="the LeRobot export needs pyarrow: pip ins
 pytest.importorskip("av", reason="the LeRobot export needs PyAV: pip install 'manyhands[lerobot]'")
 
 import gymnasium as gym
+from conftest import scripted_relocate_session
 
 import manyhands  # noqa: F401  (registers the envs)
 from manyhands.cli.main import main
@@ -33,16 +34,8 @@ HAS_LOADER = any(LEROBOT_VENV.glob("lib/python*/site-packages/ledataset/datasets
 @pytest.fixture(scope="module")
 def translated(tmp_path_factory) -> Path:
     """Two successful scripted-operator Relocate episodes, translated to the Allegro hand (manyhands translate)."""
-    from manyhands.hand.shape import HandShape
-    from manyhands.teleop.operator import ScriptedOperator
-    from manyhands.teleop.session import TeleopSession
-
     demos = tmp_path_factory.mktemp("demos")
-    shape = HandShape.random(0)
-    env = gym.make(RELOCATE, hand="customized", hand_kwargs={"shape": shape}, **OBJECT)
-    session = TeleopSession(env, ScriptedOperator("relocate", shape, seed=0), out_dir=demos, env_id=RELOCATE,
-                            env_kwargs=dict(OBJECT))
-    session.calibrate()
+    session = scripted_relocate_session(demos)
     # The scripted operator solves seeds 0 and 1 of this shape, and Allegro replays both (test_translate.py).
     assert all(session.run_episode(seed=seed).success for seed in (0, 1))
     session.close()

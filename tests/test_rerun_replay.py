@@ -12,6 +12,8 @@ import pytest
 
 rr = pytest.importorskip("rerun", reason="the Rerun log needs rerun-sdk: pip install 'manyhands[rerun]'")
 
+from conftest import scripted_relocate_session
+
 from manyhands.cli.main import main
 from manyhands.data.recording import EpisodeWriter, read_episode
 
@@ -22,18 +24,8 @@ OBJECT = {"object": "tomato_soup_can"}
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory) -> Path:
     """One scripted-operator Relocate episode (250 steps), recorded through the teleop pipeline."""
-    import gymnasium as gym
-
-    from manyhands.hand.shape import HandShape
-    from manyhands.teleop.operator import ScriptedOperator
-    from manyhands.teleop.session import TeleopSession
-
     out = tmp_path_factory.mktemp("demos")
-    shape = HandShape.random(0)
-    env = gym.make(RELOCATE, hand="customized", hand_kwargs={"shape": shape}, **OBJECT)
-    session = TeleopSession(env, ScriptedOperator("relocate", shape, seed=0), out_dir=out, env_id=RELOCATE,
-                            env_kwargs=dict(OBJECT))
-    session.calibrate()
+    session = scripted_relocate_session(out)
     path = session.run_episode(seed=0).path
     session.close()
     return path

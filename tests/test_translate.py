@@ -9,6 +9,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import scripted_relocate_session
 
 import manyhands  # noqa: F401  (registers the envs)
 from manyhands.retarget.actions import ActionConfig, RobotModel, compute_actions, tracking_error
@@ -151,16 +152,8 @@ def test_same_seed_same_scene_for_every_hand():
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     """A successful scripted-operator Relocate episode recorded through the teleop pipeline."""
-    from manyhands.hand.shape import HandShape
-    from manyhands.teleop.operator import ScriptedOperator
-    from manyhands.teleop.session import TeleopSession
-
     out = tmp_path_factory.mktemp("demos")
-    shape = HandShape.random(0)
-    env = gym.make(RELOCATE, hand="customized", hand_kwargs={"shape": shape}, **OBJECT)
-    session = TeleopSession(env, ScriptedOperator("relocate", shape, seed=0), out_dir=out, env_id=RELOCATE,
-                            env_kwargs=dict(OBJECT))
-    session.calibrate()
+    session = scripted_relocate_session(out)
     for seed in range(6):
         result = session.run_episode(seed=seed)
         if result.success:
