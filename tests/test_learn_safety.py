@@ -175,6 +175,47 @@ def test_kill_9_mid_run_then_resume_equals_an_uninterrupted_run(tmp_path: Path) 
     assert _same_policy(killed, straight)
 
 
+def _children(pid: int) -> list[int]:
+    """The live processes whose parent is ``pid`` (Linux /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            found.append(int(stat.parent.name))
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from Linux's /proc")
+def test_the_rollout_workers_exit_when_the_training_process_is_killed(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    args = _trpo_args(run, 200)
+    args[args.index("--workers") + 1] = "2"
+    proc = subprocess.Popen([*CLI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (run / "progress.csv").exists() and len(_rows(run)) >= 2:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+        workers = _children(proc.pid)
+        assert len(workers) >= 2, workers  # the pool's workers (and the resource tracker)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    deadline = time.monotonic() + 15
+    alive = workers
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.1)
+        alive = [pid for pid in workers if Path(f"/proc/{pid}").exists()
+                 and Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"]
+    spawned = [pid for pid in alive if "spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")]
+    assert not spawned, f"rollout workers still running after their parent was killed: {spawned}"
+
+
 # ---- --resume and the run's config ----------------------------------------------
 def test_resume_refuses_flags_that_contradict_the_run(two_done: Path, capsys: pytest.CaptureFixture[str]) -> None:
     resume = ["train", "--resume", "--quiet", "--out", str(two_done)]

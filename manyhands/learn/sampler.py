@@ -28,6 +28,8 @@ import concurrent.futures
 import itertools
 import multiprocessing
 import os
+import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -275,6 +277,22 @@ class Sampler(Protocol):
         ...
 
 
+
+def exit_with_parent(parent_pid: int, every: float = 0.5) -> None:
+    """Pool initializer: end this worker once the training process is gone.
+
+    A killed parent (SIGKILL, SIGTERM) runs no clean-up, and its pool's workers went on
+    waiting for work: killed training runs on this project's machine left both workers
+    idle, holding their memory, for over an hour.
+    """
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(every)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 class LocalSampler:
     """Rollouts in ``workers`` spawned processes (1: in this process, no pool), ``envs_per_worker`` envs each."""
 
@@ -287,7 +305,8 @@ class LocalSampler:
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
         if self.workers > 1:
             self._pool = concurrent.futures.ProcessPoolExecutor(
-                self.workers, mp_context=multiprocessing.get_context("spawn"))
+                self.workers, mp_context=multiprocessing.get_context("spawn"),
+                initializer=exit_with_parent, initargs=(os.getpid(),))
 
     def sample(self, arrays: dict[str, np.ndarray], n: int, seed: int, iteration: int,
                stream: int = TRAIN_STREAM, deterministic: bool = False,
