@@ -16,7 +16,7 @@ properties:
 
 The result is set on the body explicitly (mass, centre of mass, full inertia):
 MjSpec's default mesh inertia (LEGACY) over-counts the volume of a non-convex mesh
-(/work/shared/FACTS_REAL_AND_ECOSYSTEM.md, "CoACD 1.0.14 and MuJoCo mesh objects").
+(MuJoCo XML reference, ``mesh/inertia``; measured in docs/tasks/objects.md).
 
 Like the primitive objects (:mod:`manyhands.sim.objects`), the body frame has its
 origin at the centre of the mesh's bounding box, axes as in the file (z up). The
