@@ -126,10 +126,14 @@ def test_hand_position_limit_clamps_the_target():
 
 
 def test_arm_velocity_limit_bounds_every_step():
-    config = SafetyConfig(arm_velocity=1.0)
-    rig, safe = make(config)
+    # A fake clock: on a loaded machine the real-time loop sends fewer, closer-spaced commands,
+    # and how far the arm gets in 0.6 s of wall time says nothing about the limit.
+    clock = FakeClock()
+    rig, safe = make(SafetyConfig(arm_velocity=1.0), clock=clock, watchdog=False)
     try:
-        stream(safe, 0.6, arm=target_arm(0.5))  # a 0.5 rad jump in one command
+        for _ in range(60):  # 0.6 s of 100 Hz commands, each a 0.5 rad jump from home
+            clock.tick()
+            safe.send_arm(ArmTarget(target_arm(0.5)))
         out = sent_arm(rig)
         steps = np.abs(np.diff(out[:, 0]))
         assert steps.max() <= 1.0 * PERIOD + 1e-9  # never faster than 1 rad/s per 10 ms command
