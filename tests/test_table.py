@@ -155,6 +155,35 @@ def test_a_failing_cell_says_why_and_a_half_done_grid_resumes(tmp_path: Path,
     assert (out / "curves.png").stat().st_size > 0
 
 
+def test_a_grid_grows_by_the_cells_a_later_run_names(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "grid"
+    flags = [*TINY, "--algos", "dapg", "--out", str(out)]
+    assert main(["table", *flags, "--hands", "adroit"]) == 0
+    adroit_run = out / "runs" / TASK / "adroit" / "dapg_seed0"
+    adroit_files = _mtimes(adroit_run)
+    first = _grid(out)
+    assert sorted(first["stages"][f"translate/{TASK}"]["hands"]) == ["adroit"]
+    capsys.readouterr()
+
+    # Another hand, same budget: only the new cell trains; the translation is made again for both hands.
+    assert main(["table", *flags, "--hands", "allegro"]) == 0
+    printed = capsys.readouterr().out
+    assert "the grid has 1 more cells" in printed and "done earlier without allegro" in printed
+    grid = _grid(out)
+    assert grid["config"]["hands"] == ["adroit", "allegro"]
+    assert sorted(grid["stages"][f"translate/{TASK}"]["hands"]) == ["adroit", "allegro"]
+    assert grid["stages"][f"train/{TASK}/adroit/dapg/seed0"] == first["stages"][f"train/{TASK}/adroit/dapg/seed0"]
+    assert _mtimes(adroit_run) == adroit_files  # the earlier cell was not trained again
+    assert grid["stages"][f"demos/{TASK}"] == first["stages"][f"demos/{TASK}"]
+    table = json.loads((out / "table.json").read_text())
+    assert [(c["hand"], c["status"]) for c in table["cells"]] == [("adroit", "done"), ("allegro", "done")]
+
+    # A third run of the first hand alone: nothing to do, and the table keeps both cells.
+    assert main(["table", *flags, "--hands", "adroit"]) == 0
+    assert "translating again" not in capsys.readouterr().out
+    assert len(json.loads((out / "table.json").read_text())["cells"]) == 2
+
+
 # ---- two cells, killed and continued --------------------------------------------------
 def _killable_run(out: Path, iterations: int) -> Path | None:
     """A training run with a checkpoint but not finished, while grid.json says it is partial."""

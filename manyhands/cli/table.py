@@ -7,9 +7,11 @@ Examples::
     manyhands table --out runs/table ...same flags...      # after a kill: skips done, resumes partial
     manyhands table --out runs/table ... --retry-failed    # runs failed stages again
     manyhands table --quick --out runs/table_quick         # every stage, smallest budgets
+    manyhands table --out runs/table --tasks flip --hands allegro   # grows the grid by a cell
 
-Exit status 0 when every cell is done, 1 when a cell failed (table.md says why),
-2 for bad input (one line).
+A folder's grid grows by the cells a later run names; the budget flags must match.
+Exit status 1 when a cell of the run failed (table.md says why), 2 for bad input
+(one line), 0 otherwise.
 """
 
 from __future__ import annotations

@@ -6,16 +6,18 @@ task, three seeds, the five tasks and three hands of Table II, DAPG against TRPO
 The paper gives no iteration count; 100 is this project's (the issue-6 floor run's).
 :data:`QUICK` makes the smallest grid that still runs every stage (``--quick``).
 
-Fields split in two: those that change what is computed (the grid's identity: an
-``--out`` folder holds one grid, a different one is refused) and :data:`SETTABLE`
-ones, which a re-run may change (where rollouts run, how often runs checkpoint,
-the demo gate of DAPG runs not yet started).
+Fields split in three: those that change what is computed (the grid's identity: an
+``--out`` folder holds one grid, a different one is refused); :data:`SELECTION`, which
+cells a run works on (a re-run with more tasks, hands, algorithms or seeds grows the
+grid, and the table keeps every cell computed so far); and :data:`SETTABLE` ones,
+which a re-run may change (where rollouts run, how often runs checkpoint, the demo
+gate of DAPG runs not yet started).
 """
 
 from __future__ import annotations
 
 import numbers
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from manyhands.errors import UserError
@@ -31,6 +33,8 @@ TASKS: dict[str, tuple[str, str | None]] = {
 GRID_ALGOS = ("dapg", "trpo")  # Table II's two columns: DAPG and its RL baseline
 BACKENDS = ("local", "ray")
 SETTABLE = ("workers", "backend", "address", "checkpoint_every", "min_demos")
+# Which cells an invocation runs: a cell's result does not depend on which others share its folder.
+SELECTION = ("tasks", "hands", "algos", "seeds")
 
 
 @dataclass(frozen=True)
@@ -95,8 +99,14 @@ class GridConfig:
         return [(task, hand) for task in self.tasks for hand in self.hands]
 
     def identity(self) -> dict[str, Any]:
-        """The fields that change what the grid computes (all but :data:`SETTABLE`)."""
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in SETTABLE}
+        """The fields that change what each cell computes (all but :data:`SETTABLE` and :data:`SELECTION`)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in SETTABLE + SELECTION}
+
+    def grown_by(self, given: GridConfig) -> GridConfig:
+        """This grid with ``given``'s cells added (known ones keep their order) and its settable fields."""
+        union = {name: _union(getattr(self, name), getattr(given, name)) for name in SELECTION}
+        union["seeds"] = tuple(sorted(union["seeds"]))
+        return replace(given, **union)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (tuples as lists)."""
@@ -127,6 +137,11 @@ def _integer(name: str, value: Any, minimum: int) -> None:
     """Refuse anything but an integer >= ``minimum``."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
         raise UserError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+def _union(saved: tuple[Any, ...], given: tuple[Any, ...]) -> tuple[Any, ...]:
+    """``saved``, then what ``given`` adds, in its order."""
+    return saved + tuple(v for v in given if v not in saved)
 
 
 def _names(kind: str, values: tuple[str, ...], known: tuple[str, ...]) -> None:

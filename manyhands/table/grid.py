@@ -17,6 +17,10 @@ For each stage, in order:
 
 Every start and end of a stage rewrites grid.json; table.md and table.json are
 rewritten after each evaluation, curves.png at the end.
+
+A run may name more cells than the folder's grid has (other tasks, hands, seeds):
+the grid grows, and only the named cells run. A task's translation covers every hand
+of the grown grid; one made before a hand was added is made again, to all of them.
 """
 
 from __future__ import annotations
@@ -62,9 +66,11 @@ class GridRun:
     """One invocation of a grid over its folder."""
 
     def __init__(self, manifest: Manifest, retry_failed: bool = False,
-                 echo: Callable[[str], None] = lambda line: print(line, flush=True)) -> None:
+                 echo: Callable[[str], None] = lambda line: print(line, flush=True),
+                 selection: GridConfig | None = None) -> None:
         self.manifest, self.retry_failed, self.echo = manifest, retry_failed, echo
         self.config, self.out = manifest.config, manifest.out
+        self.selection = selection or manifest.config  # the cells this invocation runs
 
     # ---- one stage ----------------------------------------------------------------
     def _step(self, prefix: str, key: str, action: Callable[[], dict[str, Any]], valid: Callable[[], bool],
@@ -120,6 +126,12 @@ class GridRun:
     def translate(self, prefix: str, task: str) -> bool:
         """The task's translation to every hand of the grid."""
         folder = translated_dir(self.out, task)
+        record = self.manifest.record(translate_key(task)) if self.manifest.status(translate_key(task)) == DONE else {}
+        missing = [h for h in self.config.hands if record and h not in record.get("hands", {})]
+        if missing:  # the grid grew by a hand since: translate again, to every hand
+            self.echo(f"{prefix}: done earlier without {', '.join(missing)}: translating again to every hand")
+            self.manifest.forget(translate_key(task))
+            shutil.rmtree(folder, ignore_errors=True)
         return self._step(prefix, translate_key(task),
                           lambda: stages.translate_demos(demos_dir(self.out, task), folder, self.config),
                           valid=lambda: stages.read_translation(folder) is not None, upstream=demos_key(task),
@@ -163,10 +175,11 @@ class GridRun:
     # ---- the whole grid -----------------------------------------------------------------
     def run(self) -> dict[str, dict[str, Any]]:
         """Every stage of the grid, then the outputs; returns each cell's status."""
-        steps = plan(self.config)
-        c = self.config
+        steps = plan(self.selection)
+        c = self.selection
+        grown = len(self.config.cells) - len(c.cells)
         self.echo(f"[table] {len(c.cells)} cells x {len(c.algos)} algorithms x {len(c.seeds)} seeds, "
-                  f"{len(steps)} stages, in {self.out}")
+                  f"{len(steps)} stages, in {self.out}" + (f" (the grid has {grown} more cells)" if grown else ""))
         started = time.perf_counter()
         for i, (kind, *names) in enumerate(steps, 1):
             shown = [*names[:3], f"seed{names[3]}"] if len(names) == 4 else names
@@ -207,6 +220,6 @@ def run_grid(config: GridConfig, out: Path, retry_failed: bool = False,
     """Run (or continue) the grid ``config`` in ``out``; returns each cell's status."""
     manifest = Manifest.open(Path(out), config)
     try:
-        return GridRun(manifest, retry_failed, echo or (lambda line: print(line, flush=True))).run()
+        return GridRun(manifest, retry_failed, echo or (lambda line: print(line, flush=True)), config).run()
     finally:
         manifest.close()

@@ -88,8 +88,9 @@ class Manifest:
     def open(cls, out: Path, config: GridConfig) -> Manifest:
         """The folder's manifest for ``config`` (a new one for a new folder); locks the folder.
 
-        An existing grid of another configuration is refused with one line naming the
-        flags that differ; the settable fields are taken from ``config``.
+        An existing grid of another budget is refused with one line naming the flags that
+        differ. Otherwise the grid grows by ``config``'s cells (``manifest.config`` holds
+        them all) and takes its settable fields.
         """
         out = Path(out)
         if out.is_dir() and not (out / NAME).exists() and any(p.name != LOCK for p in out.iterdir()):
@@ -104,6 +105,7 @@ class Manifest:
                 if differ:
                     raise UserError(f"{out} holds another grid: {'; '.join(differ)}; pass its flags or "
                                     "choose another --out")
+                manifest.config = saved.grown_by(config)
             manifest.save()
         except BaseException:
             manifest.close()
