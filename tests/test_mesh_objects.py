@@ -273,6 +273,17 @@ def test_an_added_object_is_never_replaced(tmp_path, capsys, library):
     assert "unknown object 'nothing_here'" in capsys.readouterr().err
 
 
+def test_envs_list_names_added_objects_as_relocate_choices(tmp_path, capsys, library):
+    assert main(["objects", "add", "meat_box", "--mesh", str(_box_file(tmp_path)), "--mass", "0.37"]) == 0
+    capsys.readouterr()
+    assert main(["envs", "list", "--json"]) == 0
+    envs = {e["id"]: e for e in json.loads(capsys.readouterr().out)["envs"]}
+    choices = envs["manyhands/Relocate-v0"]["kwargs"]["object"]["values"]
+    assert "meat_box" in choices and "tomato_soup_can" in choices
+    assert main(["envs", "list"]) == 0
+    assert "meat_box" in capsys.readouterr().out
+
+
 def test_a_damaged_library_entry_is_one_line(tmp_path, capsys, library):
     obj = build_mesh_object(_box_file(tmp_path), "meat_box", mass=0.37)
     folder = save_object(obj)
@@ -396,6 +407,8 @@ def test_ycb_root_refusals(tmp_path):
         gym.make(RELOCATE, object="potted_meat_can", ycb_root=tmp_path)
     with pytest.raises(UserError, match="YCB meshes are in metres"):
         gym.make(RELOCATE, object="potted_meat_can", ycb_root=_fake_ycb(tmp_path / "mm", scale=1000.0))
+    with pytest.raises(UserError, match="no YCB mesh for '025_mug'"):  # the flip checks its folder up front too
+        gym.make("manyhands/FlipMug-v0", ycb_root=tmp_path)
 
 
 @needs_gl

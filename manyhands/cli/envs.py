@@ -36,14 +36,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _list(args: argparse.Namespace) -> int:
+    from manyhands.sim.object_library import object_names
     from manyhands.sim.registration import COMMON_KWARGS, ENVS
+
+    added = tuple(object_names())  # `manyhands objects add`: Relocate takes them as --object too
+
+    def values_of(name: str, values: object) -> object:
+        if name == "object" and isinstance(values, tuple | list):
+            return (*values, *(n for n in added if n not in values))
+        return values
 
     rows = [
         {
             "id": e.id,
             "description": e.description,
             "max_episode_steps": e.max_episode_steps,
-            "kwargs": {name: {"default": default, "values": values} for name, (default, values) in e.kwargs.items()},
+            "kwargs": {name: {"default": default, "values": values_of(name, values)}
+                       for name, (default, values) in e.kwargs.items()},
         }
         for e in ENVS
     ]

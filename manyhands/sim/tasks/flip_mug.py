@@ -13,7 +13,7 @@ from manyhands.robots.base import RobotHand
 from manyhands.sim.env import ManyHandsEnv
 from manyhands.sim.objects import OBJECTS, add_free_object
 from manyhands.sim.scene import yaw_quat
-from manyhands.sim.ycb import add_ycb_mesh_geoms
+from manyhands.sim.ycb import add_ycb_mesh_geoms, check_ycb_root
 
 MUG_XY_RANGE = 0.10  # start xy ~ U(-0.1, 0.1) m
 MUG_YAW_RANGE = math.pi  # start yaw ~ U(0, pi)
@@ -117,7 +117,8 @@ class FlipMugEnv(ManyHandsEnv):
         self, hand: str | RobotHand = "customized", *, ycb_root: str | Path | None = None, settle_time: float = 0.0,
         **kwargs,
     ) -> None:
-        self.ycb_root = None if ycb_root is None else Path(ycb_root)
+        # Checked here, so a wrong folder is one line before any model is built.
+        self.ycb_root = None if ycb_root is None else check_ycb_root(ycb_root, OBJECTS["mug"].ycb_id)
         if not settle_time >= 0:
             raise ValueError(f"settle_time must be >= 0 s, got {settle_time}")
         self.settle_time = float(settle_time)
