@@ -174,6 +174,43 @@ def test_far_off_yaw_of_the_box_is_found_from_the_hypotheses():
 
 
 @needs_open3d
+def test_an_object_added_from_a_mesh_is_found_too(tmp_path, monkeypatch):
+    # A wedge (a right-triangle prism, 10 x 6 cm, 7 cm high): no symmetry about z, so every yaw counts.
+    trimesh = pytest.importorskip("trimesh", reason="objects from meshes: pip install 'manyhands[objects]'")
+    pytest.importorskip("coacd", reason="objects from meshes: pip install 'manyhands[objects]'")
+    from manyhands.sim.mesh_objects import build_mesh_object
+    from manyhands.sim.object_library import save_object
+
+    monkeypatch.setenv("MANYHANDS_HOME", str(tmp_path / "home"))
+    base = np.array([[0.0, 0.0], [0.10, 0.0], [0.0, 0.06]])
+    vertices = np.r_[np.c_[base, np.zeros(3)], np.c_[base, np.full(3, 0.07)]]
+    faces = [[0, 2, 1], [3, 4, 5], [0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4], [2, 0, 3], [2, 3, 5]]
+    mesh = trimesh.Trimesh(vertices, faces)
+    assert mesh.is_watertight and mesh.volume > 0  # wound outwards
+    mesh.export(tmp_path / "wedge.stl")
+    save_object(build_mesh_object(tmp_path / "wedge.stl", "wedge", mass=0.2))
+
+    model = object_model("wedge")
+    assert model.symmetry == 1 and model.size == pytest.approx((0.10, 0.06, 0.07))
+    centre = model.points.mean(axis=0)
+    assert np.mean(np.einsum("ij,ij->i", model.normals, model.points - centre) > 0) > 0.99  # outward
+    scene = DepthScene("wedge")
+    estimator = ObjectPoseEstimator(model, scene.intrinsics, scene.camera_to_world)
+    rng = np.random.default_rng(11)
+    for k in range(4):
+        truth = random_upright_pose("wedge", rng)
+        frame = D435Noise().apply(scene.render(truth), scene.intrinsics.fx, np.random.default_rng(k))
+        pose = estimator.estimate(frame)
+        assert pose is not None, estimator.last_failure
+        position_error = float(np.linalg.norm(pose.position - truth.position))
+        rotation_error = rotation_error_deg(pose.rotation, truth.rotation, 1)
+        assert position_error < POSITION_TOLERANCE and rotation_error < ROTATION_TOLERANCE, (k, position_error,
+                                                                                              rotation_error)
+    with pytest.raises(UserError, match="object must be one of .*added: wedge"):
+        object_model("wedgie")
+
+
+@needs_open3d
 def test_table_plane_is_measured_not_assumed():
     # A calibration 6 mm low and tilted by 1.5 degrees: the RANSAC plane is where the table really is.
     name = "tomato_soup_can"

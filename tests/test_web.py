@@ -253,6 +253,43 @@ def test_the_operator_page_switches_the_task_even_while_calibrating(console: Web
     assert console.controller.alive and console.stats()["mode"] == "calibrating"
 
 
+def test_the_operator_page_offers_objects_added_from_meshes(tmp_path: Path, monkeypatch) -> None:
+    trimesh = pytest.importorskip("trimesh", reason="objects from meshes: pip install 'manyhands[objects]'")
+    pytest.importorskip("coacd", reason="objects from meshes: pip install 'manyhands[objects]'")
+    from manyhands.sim.mesh_objects import build_mesh_object
+    from manyhands.sim.object_library import save_object
+
+    monkeypatch.setenv("MANYHANDS_HOME", str(tmp_path / "home"))
+    trimesh.creation.box((0.1, 0.05, 0.08)).export(tmp_path / "box.stl")
+    save_object(build_mesh_object(tmp_path / "box.stl", "meat_box", mass=0.37))
+    web = WebConsole(tmp_path / "demos", ConsoleConfig(), ServerOptions(port=0),
+                     detector_factory=lambda hand: NoHandDetector(hand)).start_in_thread()
+    url = f"ws://127.0.0.1:{web.port}/ws/operator?token={web.options.token}"
+
+    async def scenario():
+        async with aiohttp.ClientSession() as http:
+            ws = await http.ws_connect(url)
+            while (message := await asyncio.wait_for(ws.receive_json(), 20))["type"] != "choices":
+                pass
+            await ws.send_json({"type": "configure", "task": "relocate", "object": "no_such_thing", "hand": "any"})
+            await ws.send_json({"type": "configure", "task": "relocate", "object": "meat_box", "hand": "any"})
+            for _ in range(200):
+                if web.controller.config.object == "meat_box":
+                    break
+                await asyncio.sleep(0.05)
+            await ws.close()
+            return message
+
+    try:
+        choices = asyncio.run(scenario())
+        assert choices["objects"][:3] == ["tomato_soup_can", "potted_meat_can", "mustard_bottle"]
+        assert "meat_box" in choices["objects"]
+        assert web.controller.config.to_dict() == {"task": "relocate", "object": "meat_box", "hand": "any"}
+        assert web.stats()["bad_messages"] >= 1  # the unknown object was dropped, and the socket lived on
+    finally:
+        web.stop_thread()
+
+
 def test_the_certificate_is_made_once_and_loads(tmp_path: Path) -> None:
     from manyhands.web.tls import ensure_certificate, server_ssl_context
 

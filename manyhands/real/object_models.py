@@ -6,6 +6,12 @@ mesh geom (the convex hulls of the potted meat can and the mustard bottle, a YCB
 mesh later) brings MuJoCo's own faces. Points are in the object's body frame
 (origin at the bounding-box centre, z up), area-weighted, with a fixed seed.
 
+An object added from a mesh (``manyhands objects add``) is sampled from its visual
+mesh as stored in the library; a watertight one keeps its faces' outward winding, an
+open one gets the centre test below. Its symmetry is taken as none (order 1): a
+symmetric added object then gets yaw seeds over the whole turn, which costs time, not
+accuracy, and its rotation errors are not folded.
+
 Symmetry: a pose is only defined modulo the object's symmetry about its z axis.
 The tomato soup can is a cylinder (``AXIAL``: any yaw is the same pose); the
 potted meat can (a rounded box) and our primitive mustard bottle (a stadium body
@@ -23,7 +29,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from manyhands.errors import UnknownNameError, UserError
+from manyhands.errors import UserError
 from manyhands.sim.objects import OBJECTS, add_object_geoms
 
 AXIAL = 0  # symmetric under every rotation about z
@@ -125,9 +131,17 @@ def _sample(triangles: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np
 
 
 def object_model(name: str, n_points: int = DEFAULT_POINTS, seed: int = 0) -> ObjectModel:
-    """The registration model of task object ``name``, sampled from the simulator's geoms."""
+    """The registration model of object ``name`` (a task object or one added from a mesh), sampled from its surface."""
+    rng = np.random.default_rng(seed)
     if name not in OBJECTS:
-        raise UnknownNameError(f"unknown object {name!r}; known: {', '.join(OBJECTS)}")
+        from manyhands.sim.object_library import load_object
+
+        added = load_object(name, builtin=tuple(OBJECTS))
+        triangles = added.visual_vertices[added.visual_faces]
+        points, normals = _sample(triangles, int(n_points), rng)
+        if added.provenance is None or not added.provenance.watertight:
+            _point_out(triangles, points, normals)
+        return ObjectModel(name, points, normals, added.size, 1)
     spec = mujoco.MjSpec()
     body = spec.worldbody.add_body(name="object")
     add_object_geoms(spec, body, name)
@@ -135,15 +149,18 @@ def object_model(name: str, n_points: int = DEFAULT_POINTS, seed: int = 0) -> Ob
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     triangles = np.concatenate([_geom_triangles(model, data, g) for g in range(model.ngeom)])
-    points, normals = _sample(triangles, int(n_points), np.random.default_rng(seed))
+    points, normals = _sample(triangles, int(n_points), rng)
     # Points on a face inside another piece (the cap's underside on the bottle's shoulder) are
-    # never seen; they are few and on the surface anyway, so they stay. Normals must point out:
-    # flip any that point towards the centre of their piece's bounding box (mesh faces have no
-    # guaranteed winding).
+    # never seen; they are few and on the surface anyway, so they stay.
+    _point_out(triangles, points, normals)  # the hull meshes' faces have no guaranteed winding
+    return ObjectModel(name, points, normals, OBJECTS[name].size, SYMMETRY.get(name, 1))
+
+
+def _point_out(triangles: np.ndarray, points: np.ndarray, normals: np.ndarray) -> None:
+    """Flip (in place) the normals that point towards the centre of the triangles' bounding box."""
     centre = 0.5 * (triangles.reshape(-1, 3).min(0) + triangles.reshape(-1, 3).max(0))
     inward = np.einsum("ij,ij->i", normals, points - centre) < 0
     normals[inward] *= -1.0
-    return ObjectModel(name, points, normals, OBJECTS[name].size, SYMMETRY.get(name, 1))
 
 
 def _rot_z(angle: float) -> np.ndarray:

@@ -113,10 +113,19 @@ class GroundTruth:
         return mat.reshape(3, 3)
 
 
+def _object_size(name: str) -> tuple[float, float, float]:
+    """Bounding box (m) of a task object or of one added from a mesh."""
+    if name in OBJECTS:
+        return OBJECTS[name].size
+    from manyhands.sim.object_library import load_object
+
+    return load_object(name, builtin=tuple(OBJECTS)).size
+
+
 def random_upright_pose(name: str, rng: np.random.Generator, xy_range: float = OBJECT_XY_RANGE) -> GroundTruth:
     """An upright pose on the table as Relocate starts one: x, y ~ U(-0.1, 0.1) m, any yaw."""
     x, y = rng.uniform(-xy_range, xy_range, 2)
-    z = 0.5 * OBJECTS[name].size[2]  # the body frame is at the bounding box' centre
+    z = 0.5 * _object_size(name)[2]  # the body frame is at the bounding box' centre
     return GroundTruth(np.array([x, y, z]), yaw_quat(float(rng.uniform(-math.pi, math.pi))))
 
 
@@ -136,7 +145,13 @@ class DepthScene:
         world.add_geom(type=_GEOM_BOX, size=[hx, hy, hz], pos=[0.0, 0.0, -hz], rgba=[0.62, 0.5, 0.38, 1.0])
         world.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2.0, 2.0, 0.05], pos=[0.0, 0.0, -TABLE_HEIGHT])
         body = world.add_body(name="object", mocap=True)
-        add_object_geoms(spec, body, name, visual_only=True, rgba=OBJECTS[name].rgba)
+        if name in OBJECTS:
+            add_object_geoms(spec, body, name, visual_only=True, rgba=OBJECTS[name].rgba)
+        else:  # an object added from a mesh: its visual mesh is what a depth camera sees
+            from manyhands.sim.mesh_objects import add_mesh_object_geoms
+            from manyhands.sim.object_library import load_object
+
+            add_mesh_object_geoms(spec, body, load_object(name, builtin=tuple(OBJECTS)), visual_only=True)
         fovy = math.degrees(2.0 * math.atan(0.5 * k.height / k.fy))
         world.add_camera(name=CAMERA_NAME, pos=list(camera_pos), quat=look_at_quat(camera_pos, camera_target),
                          fovy=fovy)

@@ -72,6 +72,13 @@ class GuardedDetector:
             self.detector.close()
 
 
+def relocate_choices() -> tuple[str, ...]:
+    """The objects the console's Relocate offers: the task's own, then those added from meshes."""
+    from manyhands.sim.object_library import object_names
+
+    return RELOCATE_OBJECTS + tuple(n for n in object_names() if n not in RELOCATE_OBJECTS)
+
+
 @dataclass
 class ConsoleConfig:
     """What the operator page can choose: the task, its object, the operator's hand."""
@@ -84,8 +91,8 @@ class ConsoleConfig:
         """This config if valid; raises ValueError naming the bad field."""
         if self.task not in ENV_IDS:
             raise UserError(f"unknown task {self.task!r}")
-        if self.task == "relocate" and (self.object or RELOCATE_OBJECTS[0]) not in RELOCATE_OBJECTS:
-            raise UserError(f"unknown object {self.object!r}")
+        if self.task == "relocate" and (self.object or RELOCATE_OBJECTS[0]) not in relocate_choices():
+            raise UserError(f"unknown object {self.object!r}; choose from {', '.join(relocate_choices())}")
         if self.hand not in HANDS:
             raise UserError(f"unknown hand {self.hand!r}")
         return self

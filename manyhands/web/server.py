@@ -39,7 +39,7 @@ from typing import Any
 
 from aiohttp import WSMsgType, web
 
-from manyhands.web.controller import ConsoleConfig, ConsoleController
+from manyhands.web.controller import ConsoleConfig, ConsoleController, relocate_choices
 from manyhands.web.guarded import GuardedServer, ServerOptions
 from manyhands.web.protocol import (
     MAX_FRAME_BYTES,
@@ -346,6 +346,7 @@ class WebConsole(GuardedServer):
         hub = self.hub
         sent_scene = None
         last_camera: tuple | None = None
+        choices_sent = False
         while not ws.closed:
             try:
                 await asyncio.wait_for(hub.state_event.wait(), timeout=0.5)
@@ -355,6 +356,9 @@ class WebConsole(GuardedServer):
             if hub.scene is not None and hub.scene is not sent_scene:
                 sent_scene = hub.scene
                 await ws.send_str(json.dumps(hub.scene))
+                if not choices_sent:  # the page lists the task's own objects; added ones come after its scene
+                    choices_sent = True
+                    await ws.send_json({"type": "choices", "objects": list(relocate_choices())})
             while hub.notices:
                 await ws.send_json(hub.notices.popleft())
             camera = (hub.camera is not None, round(hub.camera_fps(), 1), hub.camera_rtt_ms)

@@ -289,7 +289,22 @@ function connect() {
       busy = true; setPill("link", "busy", false); setText("hint", msg.message);
     } else if (msg.type === "warning") setText("alert", msg.message);
     else if (msg.type === "error") setText("alert", `The pipeline stopped: ${msg.message}`);
+    else if (msg.type === "choices") addObjectChoices(msg.objects);
   };
+}
+
+function addObjectChoices(names) {
+  // The page lists the task's own objects; those added from meshes come from the server.
+  const select = $("selobject");
+  const known = new Set([...select.options].map((o) => o.value));
+  for (const name of Array.isArray(names) ? names : []) {
+    if (typeof name !== "string" || known.has(name)) continue;
+    const option = document.createElement("option");
+    option.value = name;
+    option.textContent = `${name} (added)`;
+    select.appendChild(option);
+    known.add(name);
+  }
 }
 
 let paintsBefore = 0;
