@@ -208,6 +208,10 @@ def test_unstable_simulation_truncates_without_crashing(capfd, tmp_path, monkeyp
     np.testing.assert_array_equal(obs, obs0)  # put back to the episode's start
     _, _, _, truncated, info = env.step(_zeros(env))
     assert not truncated and not info["unstable"]  # the counters moved on with it
+    for _ in range(2):  # MuJoCo's reset clears its counters: a second and third instability are seen too
+        env.data.qvel[:] = 1e12
+        _, _, _, truncated, info = env.step(_zeros(env))
+        assert truncated and info["unstable"]
     capfd.readouterr()  # MuJoCo printed its warning
 
 

@@ -568,6 +568,9 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             # NaN / Inf / huge values (MuJoCo has already reset the data) or
             # overflowing buffers: the step is not to be trusted.
             unstable = True
+            # MuJoCo's own reset on a bad state clears the counters before it counts that
+            # warning, so a second instability would count 1 again and go unseen: start from 0.
+            self._warnings[:] = 0
             self.set_state(self._start_state)
         obs = self._get_obs()
         terms, success, stage1, stage2 = self._evaluate()
