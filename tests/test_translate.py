@@ -208,6 +208,13 @@ def test_source_keypoints_follow_the_recorded_states(recorded):
     assert objects is not None and objects.bodies == ("object",) and objects.n_frames == source.n_frames
     np.testing.assert_allclose(objects.body_pos[:, 0], source.object_pos, atol=1e-12)
     assert objects.hand_distance[0] > 0.01 and (objects.hand_distance <= 0).sum() > 20
+    # Per hand part, at the finger targets (the per-part clearance): the same picture, the targets deeper.
+    from manyhands.retarget.clearance import HAND_PARTS
+
+    parts = objects.part_distance
+    assert parts is not None and parts.shape == (objects.n_frames, len(HAND_PARTS))
+    assert parts[0].min() > 0.01 and (parts.min(axis=1) <= 0).sum() > 20
+    assert parts.min() < objects.hand_distance.min()  # a grasp's finger targets lie inside the can
 
 
 def test_replay_of_translated_demos_succeeds(translated):

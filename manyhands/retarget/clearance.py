@@ -14,6 +14,16 @@ the operator's simulated hand and the object at frame t. Frames where the
 operator's hand touches the object (s_t <= 0) carry no term: the grasp, whose
 finger targets go into the object, is left to the keypoints.
 
+Per part (``ClearanceConfig.per_part``): the hand is split into its palm and its
+fingers (:data:`HAND_PARTS`; a finger is the bodies its joints move), and each
+robot part keeps the distance the operator's same part kept, on every frame:
+``c_{t,p} = min(clearance, s_{t,p})`` for the pairs of part p, with ``s_{t,p}``
+measured at the operator's finger *targets* (:func:`part_distances`). That
+distance is negative where a finger's target went into the object, so on a grasp
+a robot finger may go as deep as the operator's did and no deeper, and a part the
+operator kept off the object (a thumb beside a bottle while the fingers touch it)
+stays off it too.
+
 The object enters as an :class:`ObjectTrack`: copies of its collision geoms and
 the poses of their bodies per frame, read from the recorded scene. The robot
 side (mocap copies of the geoms beside the hand, the contact rows and their
@@ -28,6 +38,7 @@ import mujoco
 import numpy as np
 
 from manyhands.errors import UserError
+from manyhands.hand.skeleton import FINGERS
 
 # Collision bits of the clearance models: robot geoms are found by obstacle
 # geoms only, so hand self-contacts and obstacle-obstacle pairs never show up.
@@ -36,6 +47,8 @@ OBSTACLE_TYPE = 2
 # How far out the operator's hand-object distance is measured (m): a bigger
 # clearance than this is never asked for.
 DISTANCE_CAP = 0.05
+# The parts of a hand for the per-part clearance: the palm (every hand body no finger joint moves), then the fingers.
+HAND_PARTS: tuple[str, ...] = ("palm",) + FINGERS
 
 
 @dataclass(frozen=True)
@@ -63,6 +76,9 @@ class ObjectTrack:
     # landmarks (fingertips) and per frame the touched surface point (T, F, 3), NaN where not touching.
     contact_landmarks: tuple[str, ...] = ()
     contact_points: np.ndarray | None = None
+    # The operator's distance to the object per part of HAND_PARTS (T, P), with the fingers where the keypoints
+    # are read (their PD targets by default); None: not measured.
+    part_distance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.hand_distance)
@@ -74,6 +90,8 @@ class ObjectTrack:
             raise UserError("ObjectTrack: contact_points must be (T, F, 3) for T frames and F contact landmarks")
         if any(not 0 <= g.body < len(self.bodies) for g in self.geoms):
             raise UserError("ObjectTrack: a geom names a body the track does not have")
+        if self.part_distance is not None and self.part_distance.shape != (n, len(HAND_PARTS)):
+            raise UserError(f"ObjectTrack: part_distance must be (T, {len(HAND_PARTS)}), one column per hand part")
 
     @property
     def n_frames(self) -> int:
@@ -84,6 +102,13 @@ class ObjectTrack:
         """Per frame the clearance the robot must keep (m), NaN where the operator's hand touches the object."""
         need = np.minimum(float(clearance), self.hand_distance)
         return np.where(self.hand_distance > 0, need, np.nan)
+
+    def part_required(self, clearance: float) -> np.ndarray:
+        """Per frame and part of :data:`HAND_PARTS` the distance (T, P) the robot's part must keep (m; negative: how
+        deep it may go into the object), from the operator's; UserError when the track has no part distances."""
+        if self.part_distance is None:
+            raise UserError("the object track has no per-part distances of the operator's hand (record them first)")
+        return np.minimum(float(clearance), self.part_distance)
 
     def moved(self, rot: np.ndarray, pos: np.ndarray) -> ObjectTrack:
         """The track with every body pose mapped by p -> rot[t] p + pos[t] (rot (T, 3, 3) or (3, 3), pos (T, 3) or (3,))."""
@@ -96,6 +121,7 @@ class ObjectTrack:
             self.hand_distance.copy(),
             self.contact_landmarks,
             np.einsum("tij,tfj->tfi", rot, self.contact_points) + pos[:, None, :],  # NaN stays NaN
+            None if self.part_distance is None else self.part_distance.copy(),
         )
 
 
@@ -147,18 +173,49 @@ def hand_object_distance(
     Runs MuJoCo's collision detection with the object's margins raised to ``cap``
     (put back before returning); ``data``'s contacts are overwritten.
     """
+    part = np.full(model.ngeom, -1, dtype=int)
+    part[np.asarray(hand_geoms, dtype=int)] = 0
+    return float(part_distances(model, data, part, object_geoms, cap, n_parts=1)[0])
+
+
+def geom_parts(model: mujoco.MjModel, hand) -> np.ndarray:
+    """Per geom of ``model`` the index into :data:`HAND_PARTS` of the hand part it belongs to (-1: no colliding
+    hand geom). A finger is the bodies its joints (``hand.finger_joints``) move; the palm, the hand's other bodies."""
+    root = model.body(hand.root_body).id
+    # A body belongs to the finger of the nearest finger joint on its way to the root.
+    finger_of_body = np.full(model.nbody, -1, dtype=int)
+    for f, joints in zip(hand.fingers, hand.finger_joints):
+        for name in joints:
+            finger_of_body[model.jnt_bodyid[model.joint(name).id]] = HAND_PARTS.index(f)
+    part = np.full(model.ngeom, -1, dtype=int)
+    colliding = (model.geom_contype | model.geom_conaffinity) > 0
+    for g in np.flatnonzero(colliding & (model.body_rootid[model.geom_bodyid] == model.body_rootid[root])):
+        body = int(model.geom_bodyid[g])
+        while body > 0 and finger_of_body[body] < 0:
+            body = int(model.body_parentid[body])
+        part[g] = finger_of_body[body] if body > 0 else 0
+    return part
+
+
+def part_distances(
+    model: mujoco.MjModel, data: mujoco.MjData, geom_part: np.ndarray, object_geoms: np.ndarray,
+    cap: float = DISTANCE_CAP, n_parts: int = len(HAND_PARTS),
+) -> np.ndarray:
+    """Per hand part (``geom_part``: part index per geom, -1: none) its smallest signed distance (n_parts,) to
+    the object geoms at ``data``'s positions, ``cap`` where none is closer (see :func:`hand_object_distance`)."""
+    object_geoms = np.asarray(object_geoms, dtype=int)
     saved = model.geom_margin[object_geoms].copy()
     try:
         model.geom_margin[object_geoms] = cap
         mujoco.mj_collision(model, data)
     finally:
         model.geom_margin[object_geoms] = saved
+    out = np.full(n_parts, float(cap))
     contacts = data.contact[: data.ncon]
     if not len(contacts):
-        return float(cap)
+        return out
     g1, g2 = contacts.geom1, contacts.geom2
-    hand, obj = np.isin(g1, hand_geoms), np.isin(g2, object_geoms)
-    pairs = (hand & obj) | (np.isin(g2, hand_geoms) & np.isin(g1, object_geoms))
-    if not pairs.any():
-        return float(cap)
-    return float(min(cap, contacts.dist[pairs].min()))
+    hand = np.where(np.isin(g2, object_geoms), geom_part[g1], np.where(np.isin(g1, object_geoms), geom_part[g2], -1))
+    for k in np.flatnonzero(hand >= 0):
+        out[hand[k]] = min(out[hand[k]], float(contacts.dist[k]))
+    return out

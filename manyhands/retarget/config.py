@@ -177,6 +177,10 @@ class ClearanceConfig:
     # clear, up to this much (m); 0 turns the term off.
     margin: float = 0.01
     weight: float = 30.0  # cost per m^2 of clearance missing, on the keypoint errors' scale
+    # Per hand part (palm, each finger) and on every frame, contact frames included: each robot part keeps the
+    # distance the operator's part kept at its finger targets, up to the margin -- inside the object no deeper
+    # than the operator's targets went (needs the track's per-part distances).
+    per_part: bool = False
 
     def __post_init__(self) -> None:
         for name in ("margin", "weight"):
@@ -231,6 +235,7 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "arm_origin": ("root", "arm_origin"),
     "clearance": ("object_clearance", "margin"),
     "clearance_weight": ("object_clearance", "weight"),
+    "clearance_per_part": ("object_clearance", "per_part"),
     "contact_weight": ("contact", "weight"),
 }
 
@@ -425,6 +430,10 @@ def _group_from_dict(
             hint = next(a for a in typing.get_args(hint) if a is not type(None))
         if value is None and optional:
             out[name] = None
+        elif hint is bool:
+            if not isinstance(value, bool):
+                raise UserError(f"{what}: {label!r} must be true or false, got {value!r:.60}")
+            out[name] = value
         elif hint is int:
             out[name] = int(_number(value, label, what, integer=True))
         elif hint is float:

@@ -22,7 +22,8 @@ Two things beyond reading states back:
 
 The object's track (:class:`~manyhands.retarget.clearance.ObjectTrack`) also
 carries, per frame, where each of the operator's fingertips touched the object
-(:mod:`manyhands.retarget.contacts`), read from the same states.
+(:mod:`manyhands.retarget.contacts`), read from the same states, and each hand
+part's distance to the object at the finger targets (the per-part clearance).
 """
 
 from __future__ import annotations
@@ -38,7 +39,14 @@ import numpy as np
 from manyhands.data.recording import Episode
 from manyhands.errors import UserError
 from manyhands.hand.skeleton import LANDMARK_NAMES
-from manyhands.retarget.clearance import ObjectTrack, hand_object_distance, obstacle_geoms
+from manyhands.retarget.clearance import (
+    HAND_PARTS,
+    ObjectTrack,
+    geom_parts,
+    hand_object_distance,
+    obstacle_geoms,
+    part_distances,
+)
 from manyhands.retarget.contacts import TIP_LANDMARKS, fingertip_contacts, fingertip_geoms
 from manyhands.sim.teleop_driver import TeleopDriver
 
@@ -256,6 +264,9 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
     hand_geoms = np.flatnonzero(colliding & (model.body_rootid[model.geom_bodyid] == root_id))
     body_pos, body_rot = np.empty((n, len(body_ids), 3)), np.empty((n, len(body_ids), 3, 3))
     distance = np.empty(n)
+    # Each hand part's distance to the object where the keypoints are read (the per-part clearance).
+    parts = geom_parts(model, env.hand)
+    part_distance = np.empty((n, len(HAND_PARTS)))
     # The fingertips' touches of the object (the contact-preserving term of the retargeting).
     tips = fingertip_geoms(model, {name: model.site(name).id for name in TIP_LANDMARKS})
     touched = np.empty((n, len(tips), 3))
@@ -273,6 +284,7 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
             data.qpos[finger_qpos] = data.ctrl[finger_act]  # ctrl is part of the state: the targets
             mujoco.mj_kinematics(model, data)  # positions only: all the keypoints need
         sites[t] = data.site_xpos[site_ids]
+        part_distance[t] = part_distances(model, data, parts, object_geoms)
         wrist_pos[t] = data.xpos[root_id]
         wrist_rot[t] = data.xmat[root_id].reshape(3, 3)
         object_pos[t] = data.xpos[obj_id]
@@ -287,5 +299,7 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
         control_dt=float(meta.timestep or env.control_dt),
         keypoints={name: sites[:, k].copy() for k, name in enumerate(names)},
         wrist_pos=wrist_pos, wrist_rot=wrist_rot, object_pos=object_pos, success=bool(episode.success),
-        extra=extra, objects=ObjectTrack(bodies, geoms, body_pos, body_rot, distance, tuple(tips), touched),
+        extra=extra, objects=ObjectTrack(
+            bodies, geoms, body_pos, body_rot, distance, tuple(tips), touched, part_distance,
+        ),
     )

@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 
 from manyhands.errors import UserError
-from manyhands.retarget.clearance import OBSTACLE_TYPE, ObstacleGeom, add_obstacles
+from manyhands.retarget.clearance import OBSTACLE_TYPE, ObstacleGeom, add_obstacles, geom_parts
 from manyhands.robots.base import RobotHand
 
 # Sites on the root body at its origin and at ``frame_length`` along each of its axes: matched to the
@@ -87,6 +87,9 @@ class HandKinematics:
             if obstacles is not None:
                 self.obstacle_mocap = np.array([self.model.body(n).mocapid[0] for n in names], dtype=int)
                 self._obstacle_geoms = np.flatnonzero(self.model.geom_contype == OBSTACLE_TYPE)
+                self._is_obstacle = self.model.geom_contype == OBSTACLE_TYPE
+                # Each robot geom's hand part (clearance.HAND_PARTS), for a clearance required per part.
+                self.geom_part = geom_parts(self.model, hand)
         self.data = mujoco.MjData(self.model)
         self.include_root = include_root
         m = self.model
@@ -214,6 +217,16 @@ class HandKinematics:
     def obstacle_distances(self, required: float, jacobian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
         """Signed distances (n,) of the robot-obstacle contacts closer than ``required`` at the state of the last
         :meth:`positions` call, and with ``jacobian`` their gradients over x (n, n_free)."""
+        gap, jac = self.obstacle_gaps(required, jacobian)
+        return float(required) - gap, jac
+
+    def obstacle_gaps(
+        self, required: float | np.ndarray, jacobian: bool = False
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Clearance missing (n,) -- ``required`` minus the signed distance, > 0 -- of the robot-obstacle contacts
+        closer than required at the state of the last :meth:`positions` call, and with ``jacobian`` the gradients of
+        their distances over x (n, n_free). ``required``: one distance, or one per part of
+        :data:`~manyhands.retarget.clearance.HAND_PARTS`, for the contacts of that robot part."""
         m, d = self.model, self.data
         # A solver asks twice at one state (the cost of an accepted step, then its
         # Gauss-Newton rows): the contacts of an unmoved state are still good.
@@ -223,21 +236,24 @@ class HandKinematics:
         if d.ncon == 0:
             return np.zeros(0), (np.zeros((0, self.n_free)) if jacobian else None)
         contacts = d.contact
-        close = np.flatnonzero(contacts.dist < required)
-        dist = contacts.dist[close].copy()
+        g1, g2 = contacts.geom1, contacts.geom2
+        robot = np.where(self._is_obstacle[g1], g2, g1)
+        # The normal points from geom1 to geom2: moving the robot's geom along it
+        # (as geom2) or against it (as geom1) opens the gap.
+        sign = np.where(self._is_obstacle[g1], 1.0, -1.0)
+        need = np.asarray(required, dtype=float)
+        need = need[self.geom_part[robot]] if need.ndim else np.full(len(robot), float(need))
+        close = np.flatnonzero(contacts.dist < need)
+        gap = need[close] - contacts.dist[close]
         if not jacobian:
-            return dist, None
+            return gap, None
         mujoco.mj_comPos(m, d)
         jac = np.empty((len(close), self.n_free))
         point_jac = np.zeros((3, m.nv))
         for row, i in enumerate(close):
-            g1, g2 = contacts.geom1[i], contacts.geom2[i]
-            # The normal points from geom1 to geom2: moving the robot's geom along it
-            # (as geom2) or against it (as geom1) opens the gap.
-            robot, sign = (g2, 1.0) if g1 in self._obstacle_geoms else (g1, -1.0)
-            mujoco.mj_jac(m, d, point_jac, None, contacts.pos[i], int(m.geom_bodyid[robot]))
-            jac[row] = sign * (contacts.frame[i, :3] @ point_jac) @ self.dof_expand
-        return dist, jac
+            mujoco.mj_jac(m, d, point_jac, None, contacts.pos[i], int(m.geom_bodyid[robot[i]]))
+            jac[row] = sign[i] * (contacts.frame[i, :3] @ point_jac) @ self.dof_expand
+        return gap, jac
 
     def body_pose(self, body: str) -> tuple[np.ndarray, np.ndarray]:
         """World position (3,) and rotation (3, 3) of a body at the current state."""

@@ -310,7 +310,7 @@ class KeypointProblem:
         """Robot keypoints (K, 3) in the root frame at free joints x."""
         return self.tree.positions(x)
 
-    def _clearance_active(self, required: float | None) -> bool:
+    def _clearance_active(self, required: float | np.ndarray | None) -> bool:
         return required is not None and self.clearance_weight > 0 and len(self.kin.obstacle_mocap) > 0
 
     def evaluate(
@@ -319,10 +319,11 @@ class KeypointProblem:
         targets: np.ndarray,
         x_prev: np.ndarray | None = None,
         weights: np.ndarray | None = None,
-        required: float | None = None,
+        required: float | np.ndarray | None = None,
         derivatives: bool = False,
     ) -> Evaluation:
-        """The objective at x (smoothness about x_prev when given; clearance when ``required`` is given).
+        """The objective at x (smoothness about x_prev when given; clearance when ``required`` is given: one
+        distance, or one per hand part of :data:`~manyhands.retarget.clearance.HAND_PARTS`).
 
         With ``derivatives``, also half the gradient and the Gauss-Newton matrix.
         """
@@ -342,7 +343,7 @@ class KeypointProblem:
 
     def _evaluate(
         self, x: np.ndarray, target: np.ndarray, sqrt_w: np.ndarray, x_prev: np.ndarray | None,
-        required: float | None, derivatives: bool,
+        required: float | np.ndarray | None, derivatives: bool,
     ) -> Evaluation:
         """:meth:`evaluate` on prepared arguments (the solver's entry: it prepares them once a frame)."""
         n, k = x.shape[0], self.tree.n_sites
@@ -359,8 +360,7 @@ class KeypointProblem:
         if self._clearance_active(required):
             # Contacts come from MuJoCo's collision detection: put its state at x first.
             self.kin.positions(x)
-            dist, cjac = self.kin.obstacle_distances(required, jacobian=derivatives)
-            gap = required - dist
+            gap, cjac = self.kin.obstacle_gaps(required, jacobian=derivatives)
             cost += self.clearance_weight * float(gap @ gap)
             if derivatives:
                 grad -= self.clearance_weight * (cjac.T @ gap)
@@ -375,7 +375,7 @@ class KeypointProblem:
         targets: np.ndarray,
         x_prev: np.ndarray | None = None,
         weights: np.ndarray | None = None,
-        required: float | None = None,
+        required: float | np.ndarray | None = None,
     ) -> float:
         """Objective value: weighted squared residuals plus alpha ||q - q_prev||^2 (when x_prev is given)."""
         return self.evaluate(x, targets, x_prev, weights, required).cost
@@ -386,7 +386,7 @@ class KeypointProblem:
         targets: np.ndarray,
         x_prev: np.ndarray | None = None,
         weights: np.ndarray | None = None,
-        required: float | None = None,
+        required: float | np.ndarray | None = None,
     ) -> np.ndarray:
         """Analytic gradient of :meth:`cost` (smoothness term included)."""
         return 2.0 * self.evaluate(x, targets, x_prev, weights, required, derivatives=True).half_gradient
@@ -400,7 +400,7 @@ class KeypointProblem:
         x_prev: np.ndarray | None = None,
         weights: np.ndarray | None = None,
         *,
-        required: float | None = None,
+        required: float | np.ndarray | None = None,
         damping: float = DAMPING_START,
         max_iters: int = 30,
         tol: float = 1e-5,
@@ -410,7 +410,7 @@ class KeypointProblem:
         """Projected Levenberg-Marquardt from x0; stops on a step below ``tol`` (rad), a relative cost
         decrease below ``rtol``, ``max_iters`` or the deadline.
 
-        ``required``: this frame's object clearance (m; None: no clearance term).
+        ``required``: this frame's object clearance (m; per hand part, or None: no clearance term).
         ``damping``: the Levenberg damping to start with -- pass the previous frame's
         :attr:`FrameSolution.damping`: successive frames are alike, and a nearly flat
         direction (a finger whose keypoints barely move with one joint) keeps needing

@@ -22,7 +22,8 @@ three translations to x, within a box about the wrist-anchored position and with
 a quadratic cost, for hands whose fingers cannot curl as far as a person's;
 object clearance (``config.clearance`` with an :class:`ObjectTrack`) penalizes
 robot-object distances below what the operator's hand kept
-(:mod:`manyhands.retarget.clearance`); and where the track carries the operator's
+(:mod:`manyhands.retarget.clearance`; with ``per_part``, each hand part keeps its operator
+part's distance on every frame); and where the track carries the operator's
 fingertip contacts, the contact term pulls each robot fingertip onto the point the
 operator's touched (:mod:`manyhands.retarget.contacts`), as extra keypoint rows
 with per-frame weights in the same objective.
@@ -216,10 +217,13 @@ def retarget_trajectory(
     site_err = np.empty((n_frames, len(kin.site_names)))
     shift = np.zeros((n_frames, 3))  # root slack: the palm's shift off the wrist anchor, root frame
     required = np.full(n_frames, np.nan)
+    part_required = None  # (T, P): the per-part clearance, on every frame
     if len(kin.obstacle_mocap):
         if not chain:
             objects = _objects_in_rest_frame(objects, src, local["palm"] - anchor, problem)
         required = objects.required(config.object_clearance.margin)
+        if config.object_clearance.per_part:
+            part_required = objects.part_required(config.object_clearance.margin)
     sol, rms_prev = None, np.inf
     for t in range(n_frames):
         start = time.perf_counter()
@@ -227,6 +231,8 @@ def retarget_trajectory(
         if len(kin.obstacle_mocap):
             kin.set_obstacle_poses(objects.body_pos[t], objects.body_rot[t])
             frame_required = None if np.isnan(required[t]) else float(required[t])
+            if part_required is not None:
+                frame_required = part_required[t]
         sol = _solve_frame(problem, config, row_targets[t], row_weights[t], sol, rms_prev, frame_required,
                            x_start if chain else None)
         rms_prev = np.sqrt(sol.cost / float(row_weights[t].sum()))
@@ -237,7 +243,7 @@ def retarget_trajectory(
     if kin.slide_names:
         info["max_root_shift_mm"] = float(1e3 * np.abs(shift).max())
     if len(kin.obstacle_mocap):
-        info["clearance_frames"] = int(np.isfinite(required).sum())
+        info["clearance_frames"] = n_frames if part_required is not None else int(np.isfinite(required).sum())
     if rows:
         info["contact_frames"] = n_contact_frames
     if chain:
@@ -276,7 +282,7 @@ def retarget_trajectory(
 
 
 def _solve_frame(problem: KeypointProblem, config: RetargetConfig, targets: np.ndarray, weights: np.ndarray,
-                 previous, rms_prev: float, required: float | None, base: np.ndarray | None):
+                 previous, rms_prev: float, required: float | np.ndarray | None, base: np.ndarray | None):
     """One frame: cold starts for the first, else warm-started from the previous frame's solution (cold
     starts too when the weighted RMS error jumped past ``rms_prev``, the previous frame's); ``base``: the
     non-finger joints the first frame's cold starts keep (an arm's)."""

@@ -62,10 +62,20 @@ def default_retarget_configs() -> dict[str, Any]:
     palm move in on the grasp (median shift about 3 cm while holding the can,
     about 1.3 cm on the approach, over 8 soup-can demos). Its long thumb sweeps
     through the can on the approach unless kept 2 cm clear of it.
+
+    Adroit: the same slack. Its thumb cannot open as far from the palm as the
+    operator's does before a grasp (on the potted-meat approach its tip stays
+    2.5-4 cm short of the target, up to 1 cm above the box's top face), so with the
+    palm pinned it closes onto the top of the box instead of its side, and the
+    box drops as the lift starts; with the slack the palm moves so that the thumb
+    comes down beside the box (potted-meat replay 20 % -> 100 % over 10 demos).
     """
     from manyhands.retarget.config import RetargetConfig
 
-    return {"svh": RetargetConfig(hand="svh", root_slack=0.04, root_slack_weight=0.3, clearance=0.02)}
+    return {
+        "svh": RetargetConfig(hand="svh", root_slack=0.04, root_slack_weight=0.3, clearance=0.02),
+        "adroit": RetargetConfig(hand="adroit", root_slack=0.04, root_slack_weight=0.3),
+    }
 
 
 def default_task_retarget_configs() -> dict[str, dict[str, Any]]:
@@ -77,10 +87,26 @@ def default_task_retarget_configs() -> dict[str, dict[str, Any]]:
     out of the way, and the slack moved the palm by up to 2.5 cm to chase those
     curled fingers, pulling the index and middle tips out of the mouth (SVH flip
     replay 2 % with the slack; see docs/translate/README.md).
+
+    Flip mug, Allegro and Adroit: root slack and the contact term at weight 20.
+    The keypoint targets, scaled about the palm, do not put the fingertips where
+    the operator's touched the mug: the Allegro's (scale 1.38) go 3-4 cm deeper
+    into it, the Adroit's stay up to 1 cm shallower and off the inner wall the
+    operator pressed. The mug then hangs on the fingers tilted further from
+    upright than the operator's did and is carried off as the hand withdraws,
+    instead of sliding off onto its bottom. On contact frames the contact rows
+    pull the fingertips onto the points the operator touched (unscaled), and the
+    slack lets the palm move so that they can get there (replay over 50 demos:
+    Allegro 20 % -> 58 %, Adroit 10 % -> 44 %; either alone does less).
     """
     from manyhands.retarget.config import RetargetConfig
 
-    return {"manyhands/FlipMug-v0": {"svh": RetargetConfig(hand="svh", clearance=0.02)}}
+    contact_grasp = {"root_slack": 0.04, "root_slack_weight": 0.3, "contact_weight": 20.0}
+    return {"manyhands/FlipMug-v0": {
+        "svh": RetargetConfig(hand="svh", clearance=0.02),
+        "allegro": RetargetConfig(hand="allegro", **contact_grasp),
+        "adroit": RetargetConfig(hand="adroit", **contact_grasp),
+    }}
 
 
 @dataclass(frozen=True)
