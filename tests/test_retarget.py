@@ -513,7 +513,8 @@ def test_nested_and_flat_config_forms_agree(tmp_path) -> None:
                     "weights: {thumb_tip: 2.0}\n", encoding="utf-8")
     assert RetargetConfig.from_yaml(path) == nested
     assert RetargetConfig.from_dict(nested.to_dict()) == nested
-    assert nested.to_dict()["root"] == {"slack": 0.04, "slack_weight": 0.3, "arm_origin": None, "arm_pose_weight": 10.0}
+    assert nested.to_dict()["root"] == {"slack": 0.04, "slack_weight": 0.3, "rotation_slack": 0.0,
+                                        "rotation_slack_weight": 0.01, "arm_origin": None, "arm_pose_weight": 10.0}
     with pytest.raises(ValueError, match=r"unknown fields \['tool'\] in 'solver'"):
         RetargetConfig.from_dict({"hand": "svh", "solver": {"tool": 1}})
     with pytest.raises(ValueError, match="twice"):

@@ -7,7 +7,7 @@ scale the source; the rest is grouped by concern:
 * ``solver`` (:class:`SolverConfig`): smoothness and the offline per-frame solver;
 * ``online`` (:class:`OnlineConfig`): the live solver's limits per frame;
 * ``pinch`` (:class:`PinchConfig`): the DexPilot cost's pinch switching;
-* ``root`` (:class:`RootConfig`): root slack of a flying hand, the arm's origin and wrist pose weight;
+* ``root`` (:class:`RootConfig`): root slack (shift and turn) of a flying hand, the arm's origin and wrist pose weight;
 * ``object_clearance`` (:class:`ClearanceConfig`): the offline object-clearance term;
 * ``contact`` (:class:`ContactConfig`): the offline contact-preserving term.
 
@@ -148,13 +148,22 @@ class PinchConfig:
 
 @dataclass(frozen=True)
 class RootConfig:
-    """The root: a flying hand's slack off the wrist anchor, an arm-mounted hand's origin and wrist pose weight."""
+    """The root: a flying hand's slack (shift, turn) off the wrist anchor, an arm-mounted hand's origin and pose weight."""
 
     # How far the palm may shift (m, per root-frame axis) off where the wrist and
     # palm_offset put it, so that a hand whose fingers cannot curl like the
     # operator's still reaches the grasp (0: the root follows the wrist exactly).
     slack: float = 0.0
     slack_weight: float = 1.0  # cost of the shift per m^2, on the keypoint errors' scale
+    # How far the root may turn (rad, each x-y-z Euler angle of the turn in the root
+    # frame, about the wrist) off the wrist's orientation, so that a hand whose thumb
+    # sits differently from the operator's can still put it where the operator's went
+    # (0: the root keeps the wrist's orientation).
+    rotation_slack: float = 0.0
+    # Cost of the turn per rad^2 (the sum of its squared Euler angles: its squared angle,
+    # to second order), on the keypoint errors' scale: 0.01 makes 0.1 rad cost as much
+    # as a 1 cm fingertip error.
+    rotation_slack_weight: float = 0.01
     # Arm-mounted hands: the source world origin in the arm base frame (m); None:
     # shift so that the first frame's root pose lands at the arm's start (home) pose.
     arm_origin: tuple[float, float, float] | None = None
@@ -164,8 +173,11 @@ class RootConfig:
     arm_pose_weight: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in ("slack", "slack_weight", "arm_pose_weight"):
+        for name in ("slack", "slack_weight", "rotation_slack", "rotation_slack_weight", "arm_pose_weight"):
             _check(getattr(self, name) >= 0, f"RetargetConfig.root.{name} must be >= 0, got {getattr(self, name)}")
+        # Below a quarter turn per angle, the middle (y) angle stays off the Euler triple's gimbal lock at pi/2.
+        _check(self.rotation_slack < 0.5 * np.pi,
+               f"RetargetConfig.root.rotation_slack must be below pi/2 rad, got {self.rotation_slack}")
         _check(self.arm_origin is None or len(self.arm_origin) == 3, "RetargetConfig.root.arm_origin is a 3-vector")
 
 
@@ -232,6 +244,8 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "pinch_weight": ("pinch", "weight"),
     "root_slack": ("root", "slack"),
     "root_slack_weight": ("root", "slack_weight"),
+    "root_rotation_slack": ("root", "rotation_slack"),
+    "root_rotation_slack_weight": ("root", "rotation_slack_weight"),
     "arm_origin": ("root", "arm_origin"),
     "clearance": ("object_clearance", "margin"),
     "clearance_weight": ("object_clearance", "weight"),

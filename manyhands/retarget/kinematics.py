@@ -68,6 +68,7 @@ class HandKinematics:
         root_slack: float = 0.0,
         obstacles: tuple[int, Sequence[ObstacleGeom], float] | None = None,
         frame_length: float = 0.0,
+        rotation_slack: float = 0.0,
     ) -> None:
         self.hand = hand
         # obstacles = (number of bodies, geoms, margin): mocap copies of an object
@@ -95,14 +96,18 @@ class HandKinematics:
         m = self.model
         # root_slack > 0: the flying root's translations join the free joints, within
         # +-root_slack of the rest pose (the palm may shift off the wrist anchor).
+        # rotation_slack > 0: its x-y-z Euler hinges join them too, within +-rotation_slack
+        # of the rest pose: the root turns about the wrist by Rx(a) Ry(b) Rz(c) in its rest
+        # frame, the same hinges the flying root is driven by, so nothing new to keep in step.
         self.slide_names: tuple[str, ...] = ()
+        self.turn_names: tuple[str, ...] = ()
         if root_slack > 0:
-            slide = int(mujoco.mjtJoint.mjJNT_SLIDE)
-            self.slide_names = tuple(j for j in hand.root_joints if int(m.jnt_type[m.joint(j).id]) == slide)
-            if include_root or hand.mounting != "flying" or not self.slide_names:
-                raise UserError(f"hand {hand.name!r}: root slack needs a flying root solved apart from the fingers")
+            self.slide_names = self._flying_root_joints(mujoco.mjtJoint.mjJNT_SLIDE, include_root, "root slack")
+        if rotation_slack > 0:
+            self.turn_names = self._flying_root_joints(mujoco.mjtJoint.mjJNT_HINGE, include_root, "rotation slack")
         self.joint_names: tuple[str, ...] = (
-            (tuple(hand.root_joints) if include_root else ()) + self.slide_names + tuple(hand.all_finger_joints)
+            (tuple(hand.root_joints) if include_root else ()) + self.slide_names + self.turn_names
+            + tuple(hand.all_finger_joints)
         )
         coupled = _resolve_couplings(hand, self.joint_names)
         self.free_names: tuple[str, ...] = tuple(j for j in self.joint_names if j not in coupled)
@@ -137,6 +142,10 @@ class HandKinematics:
             k = self.free_names.index(name)
             q0 = m.qpos0[m.joint(name).qposadr[0]]
             self.lower[k], self.upper[k] = q0 - root_slack, q0 + root_slack
+        for name in self.turn_names:
+            k = self.free_names.index(name)
+            q0 = m.qpos0[m.joint(name).qposadr[0]]
+            self.lower[k], self.upper[k] = q0 - rotation_slack, q0 + rotation_slack
         self.qpos0 = m.qpos0.copy()
         # Which free joints are finger joints (the rest: root joints or root slack).
         fingers = set(hand.all_finger_joints)
@@ -146,6 +155,19 @@ class HandKinematics:
         self._jac = np.zeros((3 * len(self.site_ids), m.nv))
         self._jac_rows = [self._jac[3 * k : 3 * k + 3] for k in range(len(self.site_ids))]
         self.reset()
+
+    def _flying_root_joints(self, kind: mujoco.mjtJoint, include_root: bool, what: str) -> tuple[str, ...]:
+        """The flying root's joints of one kind (slides or hinges), in the hand's order, for a slack."""
+        hand, m = self.hand, self.model
+        names = tuple(j for j in hand.root_joints if int(m.jnt_type[m.joint(j).id]) == int(kind))
+        if include_root or hand.mounting != "flying" or len(names) != 3:
+            raise UserError(f"hand {hand.name!r}: {what} needs a flying root solved apart from the fingers")
+        return names
+
+    @property
+    def n_root_slack(self) -> int:
+        """Number of root joints among the free joints as slack (they lead x, before the finger joints)."""
+        return len(self.slide_names) + len(self.turn_names)
 
     @property
     def n_free(self) -> int:

@@ -12,7 +12,8 @@ its gradient (the paper's public code had it in the gradient only, so its line
 search judged steps on a different function than it descended); with E it reads
 ``alpha (x - x_prev)^T E^T E (x - x_prev)``, i.e. it penalizes every joint,
 coupled ones included, as the paper's ``q^R`` does. Two optional terms: root slack
-(a quadratic cost on the flying root's translations when they are among x) and
+(a quadratic cost on the flying root's translations, and on its hinge angles for
+rotation slack, when they are among x) and
 object clearance (:mod:`manyhands.retarget.clearance`, for frames given a
 ``required`` clearance).
 
@@ -263,6 +264,7 @@ class KeypointProblem:
         alpha: float,
         slack_weight: float = 1.0,
         clearance_weight: float = 0.0,
+        rotation_slack_weight: float = 0.0,
     ) -> None:
         if kin.include_root and kin.hand.mounting != "arm":
             raise UserError(
@@ -292,9 +294,12 @@ class KeypointProblem:
         self._sqrt_w = np.repeat(np.sqrt(self.weights), 3)
         # Root slack (root translations among the free joints, see HandKinematics): each
         # metre of shift off the wrist anchor costs slack_weight per m^2, like keypoint error.
+        # Rotation slack (the root's Euler hinges among them): rotation_slack_weight per rad^2
+        # of each angle, whose sum is the turn's squared angle to second order.
         self.x_rest = kin.default_free()
         self.prior = np.zeros(kin.n_free)
         self.prior[[kin.free_names.index(n) for n in kin.slide_names]] = float(slack_weight)
+        self.prior[[kin.free_names.index(n) for n in kin.turn_names]] = float(rotation_slack_weight)
         # Object clearance (kinematics built with obstacles): the term is on for a frame
         # given a required clearance, with the obstacle poses set on the kinematics.
         self.clearance_weight = float(clearance_weight)
@@ -469,7 +474,7 @@ class KeypointProblem:
         the solver stalls with the distal joints hyperextended. Starting also from
         curled poses (a fraction of the way from the rest pose to the upper bounds)
         reaches the fist's basin. Only the fingers start over: root slack starts at no
-        shift, an arm's joints where ``base`` has them (default: qpos0).
+        shift and no turn, an arm's joints where ``base`` has them (default: qpos0).
         """
         kin = self.kin
         x0 = kin.default_free()

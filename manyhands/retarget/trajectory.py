@@ -19,7 +19,9 @@ space interpolation (the action filter) turns into a swing of the whole arm.
 
 Two optional terms: root slack (``config.root.slack``) adds the flying root's
 three translations to x, within a box about the wrist-anchored position and with
-a quadratic cost, for hands whose fingers cannot curl as far as a person's;
+a quadratic cost, for hands whose fingers cannot curl as far as a person's
+(``config.root.rotation_slack`` adds its three Euler hinges, a bounded turn about
+the wrist, for hands whose thumb sits differently from a person's);
 object clearance (``config.clearance`` with an :class:`ObjectTrack`) penalizes
 robot-object distances below what the operator's hand kept
 (:mod:`manyhands.retarget.clearance`; with ``per_part``, each hand part keeps its operator
@@ -99,14 +101,16 @@ def position_problem(
         obstacles = (len(objects.bodies), objects.geoms, clearance.margin)
     # Root slack is refused for an arm (HandKinematics says so): its wrist pose weight gives the palm the room.
     kin = HandKinematics(hand, sites, include_root=chain, root_slack=config.root.slack, obstacles=obstacles,
-                         frame_length=WRIST_FRAME_LENGTH if chain else 0.0)
+                         frame_length=WRIST_FRAME_LENGTH if chain else 0.0,
+                         rotation_slack=config.root.rotation_slack)
     k = len(config.keypoints)
     rows = contact_rows(config, objects)
     frame = [config.root.arm_pose_weight] * len(WRIST_FRAME_SITES) if chain else []
     weights = [config.weight_of(lm) for _, lm in config.keypoints] + frame + [0.0] * len(rows)
     task = list(range(k + len(frame))) + [kp for kp, _ in rows]
     return KeypointProblem(
-        kin, task, [-1] * len(task), weights, config.solver.alpha, config.root.slack_weight, clearance.weight
+        kin, task, [-1] * len(task), weights, config.solver.alpha, config.root.slack_weight, clearance.weight,
+        rotation_slack_weight=config.root.rotation_slack_weight,
     )
 
 
@@ -242,6 +246,11 @@ def retarget_trajectory(
         shift[t] = sol.root
     if kin.slide_names:
         info["max_root_shift_mm"] = float(1e3 * np.abs(shift).max())
+    turn = np.broadcast_to(np.eye(3), (n_frames, 3, 3))  # rotation slack: the root's turn off the wrist, rest frame
+    if kin.turn_names:
+        turn = _root_turns(problem, xs)
+        angle = np.arccos(np.clip((np.trace(turn, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
+        info["max_root_turn_deg"] = float(np.degrees(angle.max()))
     if len(kin.obstacle_mocap):
         info["clearance_frames"] = n_frames if part_required is not None else int(np.isfinite(required).sum())
     if rows:
@@ -257,9 +266,9 @@ def retarget_trajectory(
             info,
         )
     local_err = site_err[:, :k]
-    n_slide = len(kin.slide_names)
-    q_fingers = kin.full(xs)[:, n_slide:]
-    finger_names = kin.joint_names[n_slide:]
+    n_slack = kin.n_root_slack
+    q_fingers = kin.full(xs)[:, n_slack:]
+    finger_names = kin.joint_names[n_slack:]
     if not include_root:
         return RetargetResult(
             q_fingers, finger_names, local_err, landmarks, sites, iterations, frame_ms, config, False, info
@@ -269,9 +278,11 @@ def retarget_trajectory(
     palm_shift = local["palm"] - anchor
     anchored = w_pos + np.einsum("tij,tj->ti", w_rot, palm_shift)  # the root as the wrist puts it
     world_targets = anchored[:, None, :] + np.einsum("tij,tkj->tki", w_rot, targets)
+    # The solved root pose in the rest frame (shift, turn), placed on the wrist's: what the root joints,
+    # and so the actions and the replay, follow.
     root_pos = anchored + np.einsum("tij,tj->ti", w_rot, shift)
     full = HandKinematics(hand, sites, include_root=True)
-    q_root = flying_root_qpos(full, root_pos, w_rot)
+    q_root = flying_root_qpos(full, root_pos, np.einsum("tij,tjk->tik", w_rot, turn))
     q = np.concatenate([q_root, q_fingers], axis=1)
     world_err = np.empty_like(local_err)
     for t in range(n_frames):
@@ -313,6 +324,16 @@ def _solve_frame(problem: KeypointProblem, config: RetargetConfig, targets: np.n
         else:
             sol.damping = rescue.damping  # the damping carries on from the last solve, as it always has
     return sol
+
+
+def _root_turns(problem: KeypointProblem, xs: np.ndarray) -> np.ndarray:
+    """Per frame, the root body's rotation (T, 3, 3) in its rest frame at the solved x (MuJoCo's kinematics)."""
+    kin = problem.kin
+    turns = np.empty((len(xs), 3, 3))
+    for t, x in enumerate(xs):
+        kin.positions(x)
+        turns[t] = problem.root_rot.T @ kin.body_pose(kin.hand.root_body)[1]
+    return turns
 
 
 def _arm_start(kin: HandKinematics, root_start: np.ndarray | None) -> np.ndarray:

@@ -61,7 +61,12 @@ def default_retarget_configs() -> dict[str, Any]:
     short of the operator's and the can slips out; a root slack of 4 cm lets the
     palm move in on the grasp (median shift about 3 cm while holding the can,
     about 1.3 cm on the approach, over 8 soup-can demos). Its long thumb sweeps
-    through the can on the approach unless kept 2 cm clear of it.
+    through the can on the approach unless kept 2 cm clear of it. Its two-DoF
+    thumb cannot open as far as the operator's, and on the mustard bottle it
+    points up beside the bottle or knocks it over; a rotation slack of 0.35 rad
+    per angle (weight 0.01 per rad^2) lets the wrist turn so that the thumb goes
+    across the bottle's front (replay over 50 demos: mustard 2 % -> 82 %, soup can
+    72 % -> 100 %, door 100 % either way; potted meat stays at 0 %).
 
     Adroit: the same slack. Its thumb cannot open as far from the palm as the
     operator's does before a grasp (on the potted-meat approach its tip stays
@@ -73,7 +78,8 @@ def default_retarget_configs() -> dict[str, Any]:
     from manyhands.retarget.config import RetargetConfig
 
     return {
-        "svh": RetargetConfig(hand="svh", root_slack=0.04, root_slack_weight=0.3, clearance=0.02),
+        "svh": RetargetConfig(hand="svh", root_slack=0.04, root_slack_weight=0.3, clearance=0.02,
+                              root_rotation_slack=0.35, root_rotation_slack_weight=0.01),
         "adroit": RetargetConfig(hand="adroit", root_slack=0.04, root_slack_weight=0.3),
     }
 
@@ -81,8 +87,9 @@ def default_retarget_configs() -> dict[str, Any]:
 def default_task_retarget_configs() -> dict[str, dict[str, Any]]:
     """Per task, hand configs that replace :func:`default_retarget_configs`' for that task's episodes.
 
-    Flip mug, SVH: no root slack. The slack is for wrapping grasps (fingers that
-    cannot curl as far reach the object with the palm); in the flip two straight
+    Flip mug, SVH: no root slack, nor rotation slack (flip replay 2 of 10 demos with
+    the turn, 6 without). The slack is for wrapping grasps (fingers that cannot
+    curl as far reach the object with the palm); in the flip two straight
     fingers go into the mug's mouth while the ring and little fingers are curled
     out of the way, and the slack moved the palm by up to 2.5 cm to chase those
     curled fingers, pulling the index and middle tips out of the mouth (SVH flip
