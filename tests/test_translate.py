@@ -215,6 +215,17 @@ def test_source_keypoints_follow_the_recorded_states(recorded):
     assert parts is not None and parts.shape == (objects.n_frames, len(HAND_PARTS))
     assert parts[0].min() > 0.01 and (parts.min(axis=1) <= 0).sum() > 20
     assert parts.min() < objects.hand_distance.min()  # a grasp's finger targets lie inside the can
+    # The contact term's press: each fingertip at its PD targets minus the simulated one, whichever pose
+    # the keypoints are read at; the targets lie past the touch while the hand grasps.
+    from manyhands.retarget.contacts import TIP_LANDMARKS
+
+    for track in (objects, source.objects):
+        for k, tip in enumerate(TIP_LANDMARKS):
+            np.testing.assert_allclose(track.contact_press[:, k], target.keypoints[tip] - source.keypoints[tip],
+                                       atol=1e-9)
+    touching = np.isfinite(objects.contact_points[..., 0])
+    assert touching.any() and np.linalg.norm(objects.contact_press, axis=2)[touching].max() > 0.002
+    np.testing.assert_allclose(source.objects.part_distance[0], parts[0])  # clear of the can: the same either way
 
 
 def test_replay_of_translated_demos_succeeds(translated):

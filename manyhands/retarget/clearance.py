@@ -79,6 +79,9 @@ class ObjectTrack:
     # The operator's distance to the object per part of HAND_PARTS (T, P), with the fingers where the keypoints
     # are read (their PD targets by default); None: not measured.
     part_distance: np.ndarray | None = None
+    # Per frame and contact landmark the operator's press (T, F, 3): its fingertip at the finger PD targets
+    # minus its simulated fingertip, world vectors; zero where not measured.
+    contact_press: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.hand_distance)
@@ -88,6 +91,10 @@ class ObjectTrack:
             self.contact_points = np.full((n, len(self.contact_landmarks), 3), np.nan)
         if self.contact_points.shape != (n, len(self.contact_landmarks), 3):
             raise UserError("ObjectTrack: contact_points must be (T, F, 3) for T frames and F contact landmarks")
+        if self.contact_press is None:
+            self.contact_press = np.zeros_like(self.contact_points)
+        if self.contact_press.shape != self.contact_points.shape or not np.isfinite(self.contact_press).all():
+            raise UserError("ObjectTrack: contact_press must be finite and shaped like contact_points (T, F, 3)")
         if any(not 0 <= g.body < len(self.bodies) for g in self.geoms):
             raise UserError("ObjectTrack: a geom names a body the track does not have")
         if self.part_distance is not None and self.part_distance.shape != (n, len(HAND_PARTS)):
@@ -97,6 +104,10 @@ class ObjectTrack:
     def n_frames(self) -> int:
         """T."""
         return len(self.hand_distance)
+
+    def contact_goals(self) -> np.ndarray:
+        """Where each touching fingertip goes (T, F, 3, NaN where none): the touched point moved by the operator's press."""
+        return self.contact_points + self.contact_press
 
     def required(self, clearance: float) -> np.ndarray:
         """Per frame the clearance the robot must keep (m), NaN where the operator's hand touches the object."""
@@ -122,6 +133,7 @@ class ObjectTrack:
             self.contact_landmarks,
             np.einsum("tij,tfj->tfi", rot, self.contact_points) + pos[:, None, :],  # NaN stays NaN
             None if self.part_distance is None else self.part_distance.copy(),
+            np.einsum("tij,tfj->tfi", rot, self.contact_press),  # vectors: turned, not shifted
         )
 
 

@@ -10,8 +10,14 @@ touched the object,
     w_k * || f_k(x) - c_{k,t} ||^2
 
 for that fingertip's robot keypoint ``f_k``, with ``c_{k,t}`` the object-surface
-point the operator's fingertip touched, unscaled, relative to the wrist-anchored
-root (the frame of the keypoint targets). It is a keypoint residual row like the
+point the operator's fingertip touched, moved by the operator's press, unscaled,
+relative to the wrist-anchored root (the frame of the keypoint targets). The press
+is the operator's fingertip at its finger PD targets minus its simulated fingertip:
+position-controlled fingers squeeze only by targets past the surface, and the
+touched point alone is where the finger stopped, not where it was sent (in Flip
+mug the Adroit's fingers then lifted the mug's inner wall too little and the mug
+lagged the operator's by 20-40 degrees; see docs/translate/README.md). It is a
+keypoint residual row like the
 others with its own per-frame weight (zero off contact), so it lives in
 :meth:`~manyhands.retarget.problem.KeypointProblem.evaluate` with the rest: cost,
 gradient and solver share it.

@@ -22,8 +22,9 @@ Two things beyond reading states back:
 
 The object's track (:class:`~manyhands.retarget.clearance.ObjectTrack`) also
 carries, per frame, where each of the operator's fingertips touched the object
-(:mod:`manyhands.retarget.contacts`), read from the same states, and each hand
-part's distance to the object at the finger targets (the per-part clearance).
+(:mod:`manyhands.retarget.contacts`) and how far past that touch its finger
+targets pressed, read from the same states, and each hand part's distance to the
+object at the finger targets (the per-part clearance).
 """
 
 from __future__ import annotations
@@ -270,6 +271,8 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
     # The fingertips' touches of the object (the contact-preserving term of the retargeting).
     tips = fingertip_geoms(model, {name: model.site(name).id for name in TIP_LANDMARKS})
     touched = np.empty((n, len(tips), 3))
+    tip_sites = np.array([model.site(name).id for name in TIP_LANDMARKS])
+    press = np.empty((n, len(tips), 3))
     for t in range(n):
         if t == 0:
             mujoco.mj_setState(model, data, initial, integration)
@@ -280,11 +283,17 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
         distance[t] = hand_object_distance(model, data, hand_geoms, object_geoms)
         touched[t] = fingertip_contacts(data, tips, object_geoms)  # the contacts that pass left
         body_pos[t], body_rot[t] = data.xpos[body_ids], data.xmat[body_ids].reshape(-1, 3, 3)
+        state_tips = data.site_xpos[tip_sites]  # fancy indexing: a copy
+        if finger_pose == "state":
+            sites[t] = data.site_xpos[site_ids]
+            part_distance[t] = part_distances(model, data, parts, object_geoms)
+        data.qpos[finger_qpos] = data.ctrl[finger_act]  # ctrl is part of the state: the targets
+        mujoco.mj_kinematics(model, data)  # positions only: all the keypoints need
+        # The squeeze lives in the targets: how far past the touch the operator commanded each fingertip.
+        press[t] = data.site_xpos[tip_sites] - state_tips
         if finger_pose == "target":
-            data.qpos[finger_qpos] = data.ctrl[finger_act]  # ctrl is part of the state: the targets
-            mujoco.mj_kinematics(model, data)  # positions only: all the keypoints need
-        sites[t] = data.site_xpos[site_ids]
-        part_distance[t] = part_distances(model, data, parts, object_geoms)
+            sites[t] = data.site_xpos[site_ids]
+            part_distance[t] = part_distances(model, data, parts, object_geoms)
         wrist_pos[t] = data.xpos[root_id]
         wrist_rot[t] = data.xmat[root_id].reshape(3, 3)
         object_pos[t] = data.xpos[obj_id]
@@ -300,6 +309,6 @@ def extract_source(episode: Episode, env=None, finger_pose: str = "target") -> S
         keypoints={name: sites[:, k].copy() for k, name in enumerate(names)},
         wrist_pos=wrist_pos, wrist_rot=wrist_rot, object_pos=object_pos, success=bool(episode.success),
         extra=extra, objects=ObjectTrack(
-            bodies, geoms, body_pos, body_rot, distance, tuple(tips), touched, part_distance,
+            bodies, geoms, body_pos, body_rot, distance, tuple(tips), touched, part_distance, press,
         ),
     )

@@ -198,11 +198,11 @@ def retarget_trajectory(
     else:
         row_targets = targets
     # Per frame: the keypoint rows (and the root pose rows of a chain), then the contact rows (the touched
-    # point where a fingertip touched).
+    # point, moved by the operator's press, where a fingertip touched).
     row_weights = np.tile(problem.weights, (n_frames, 1))
     n_contact_frames = 0
     if rows:
-        picked = objects.contact_points[:, [f for _, f in rows]]
+        picked = objects.contact_goals()[:, [f for _, f in rows]]
         if chain:
             touched = picked
         else:

@@ -102,9 +102,11 @@ def default_task_retarget_configs() -> dict[str, dict[str, Any]]:
     operator pressed. The mug then hangs on the fingers tilted further from
     upright than the operator's did and is carried off as the hand withdraws,
     instead of sliding off onto its bottom. On contact frames the contact rows
-    pull the fingertips onto the points the operator touched (unscaled), and the
-    slack lets the palm move so that they can get there (replay over 50 demos:
-    Allegro 20 % -> 58 %, Adroit 10 % -> 44 %; either alone does less).
+    pull the fingertips onto the points the operator touched (unscaled), moved by
+    how far the operator's finger targets pressed past them, and the slack lets
+    the palm move so that they can get there (replay over 50 demos: Allegro 20 % ->
+    58 % with the touched points, 64 % with the press; Adroit 10 % -> 44 % -> 54 %;
+    slack or contact alone does less).
     """
     from manyhands.retarget.config import RetargetConfig
 
