@@ -58,6 +58,9 @@ def test_the_arm_stays_on_its_start_branch_within_its_limits(translated):
         # No jump between frames: a branch swap moves joints by radians at once; the operator's fastest wrist
         # roll is about 0.11 rad per 25 ms step (4.5 rad/s).
         assert np.abs(np.diff(arm, axis=0)).max() < 0.25
+        # The report's tracking compares arm joints, not slides and Euler angles it does not have.
+        assert set(demo.tracking) == {"arm_rms_rad", "arm_max_rad", "finger_rms_rad", "finger_max_rad"}
+        assert 0.0 < demo.tracking["arm_rms_rad"] <= demo.tracking["arm_max_rad"] < np.pi
 
 
 def test_the_replayed_palm_follows_the_reference(translated):

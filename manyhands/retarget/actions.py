@@ -297,24 +297,35 @@ def compute_actions(
     )
 
 
-def tracking_error(actual: np.ndarray, reference: np.ndarray, n_root: int = 6) -> dict[str, float]:
+def tracking_error(actual: np.ndarray, reference: np.ndarray, n_root: int = 6,
+                   flying: bool = True) -> dict[str, float]:
     """How closely a replayed joint trajectory (N, n_joints) follows the reference: RMS and max per part.
 
-    Root rotation: the angle of the rotation between the actual and the reference
-    wrist orientation (two Euler triples can name one rotation).
+    A flying root (three slides, x-y-z Euler hinges): position error, and the angle of
+    the rotation between the actual and the reference wrist orientation (two Euler
+    triples can name one rotation). An arm (``flying=False``): its first ``n_root``
+    joints are the arm's, compared joint by joint (``arm_*_rad``); slides and Euler
+    angles would be meaningless there.
     """
     actual, reference = np.asarray(actual, dtype=float), np.asarray(reference, dtype=float)
     diff = actual - reference
+    fingers = diff[:, n_root:]
+    finger_figures = {
+        "finger_rms_rad": float(np.sqrt(np.mean(fingers**2))) if fingers.size else 0.0,
+        "finger_max_rad": float(np.abs(fingers).max()) if fingers.size else 0.0,
+    }
+    if not flying:
+        arm = diff[:, :n_root]
+        return {"arm_rms_rad": float(np.sqrt(np.mean(arm**2))), "arm_max_rad": float(np.abs(arm).max()),
+                **finger_figures}
     relative = np.einsum("tji,tjk->tik", euler_xyz_to_mat(actual[:, 3:n_root]),
                          euler_xyz_to_mat(reference[:, 3:n_root]))
     angle = np.arccos(np.clip((np.trace(relative, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
     pos = np.linalg.norm(diff[:, :3], axis=1)
-    fingers = diff[:, n_root:]
     return {
         "root_pos_rms_mm": float(1000 * np.sqrt(np.mean(pos**2))),
         "root_pos_max_mm": float(1000 * pos.max()),
         "root_rot_rms_rad": float(np.sqrt(np.mean(angle**2))),
         "root_rot_max_rad": float(angle.max()),
-        "finger_rms_rad": float(np.sqrt(np.mean(fingers**2))) if fingers.size else 0.0,
-        "finger_max_rad": float(np.abs(fingers).max()) if fingers.size else 0.0,
+        **finger_figures,
     }

@@ -322,7 +322,7 @@ def translate_episode(path: str | Path, hand: str, config: TranslateConfig | Non
     replay = replay_actions(env, meta.seed, translated.actions, robot.qpos_ids, translated.codec)
     timings["replay"] = time.perf_counter() - t0
     n = len(replay.robot_qpos)
-    tracking = tracking_error(replay.robot_qpos, translated.qpos[:n])
+    tracking = tracking_error(replay.robot_qpos, translated.qpos[:n], flying=raw.hand.mounting == "flying")
     # CPU time tells the work apart from waiting on a shared machine.
     timings["cpu"] = time.process_time() - cpu_start
     return TranslatedDemo(
