@@ -150,18 +150,23 @@ def test_train_resume_with_both_checkpoints_truncated_exits_2_in_one_line(two_do
     assert "no usable checkpoint" in _one_error_line(proc.stderr)
 
 
+def _wait_for_rows(proc: subprocess.Popen, run: Path, rows: int, poll: float) -> None:
+    """Wait (up to 2 min) until the training process ``proc`` has logged ``rows`` iterations; it must still run."""
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if (run / "progress.csv").exists() and len(_rows(run)) >= rows:
+            break
+        time.sleep(poll)
+    assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+
+
 def test_kill_9_mid_run_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None:
     iterations = 20
     killed, straight = tmp_path / "killed", tmp_path / "straight"
     proc = subprocess.Popen([*CLI, *_trpo_args(killed, iterations)], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None:
-            if (killed / "progress.csv").exists() and len(_rows(killed)) >= 4:
-                break
-            time.sleep(0.01)
-        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+        _wait_for_rows(proc, killed, 4, poll=0.01)
         proc.send_signal(signal.SIGKILL)
     finally:
         proc.wait(timeout=30)
@@ -195,12 +200,7 @@ def test_the_rollout_workers_exit_when_the_training_process_is_killed(tmp_path: 
     args[args.index("--workers") + 1] = "2"
     proc = subprocess.Popen([*CLI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None:
-            if (run / "progress.csv").exists() and len(_rows(run)) >= 2:
-                break
-            time.sleep(0.05)
-        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+        _wait_for_rows(proc, run, 2, poll=0.05)
         workers = _children(proc.pid)
         assert len(workers) >= 2, workers  # the pool's workers (and the resource tracker)
         proc.send_signal(signal.SIGKILL)

@@ -87,7 +87,6 @@ class HandKinematics:
             self.model = spec.compile()
             if obstacles is not None:
                 self.obstacle_mocap = np.array([self.model.body(n).mocapid[0] for n in names], dtype=int)
-                self._obstacle_geoms = np.flatnonzero(self.model.geom_contype == OBSTACLE_TYPE)
                 self._is_obstacle = self.model.geom_contype == OBSTACLE_TYPE
                 # Each robot geom's hand part (clearance.HAND_PARTS), for a clearance required per part.
                 self.geom_part = geom_parts(self.model, hand)

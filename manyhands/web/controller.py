@@ -91,8 +91,8 @@ class ConsoleConfig:
         """This config if valid; raises ValueError naming the bad field."""
         if self.task not in ENV_IDS:
             raise UserError(f"unknown task {self.task!r}")
-        if self.task == "relocate" and (self.object or RELOCATE_OBJECTS[0]) not in relocate_choices():
-            raise UserError(f"unknown object {self.object!r}; choose from {', '.join(relocate_choices())}")
+        if self.task == "relocate" and (self.object or RELOCATE_OBJECTS[0]) not in (known := relocate_choices()):
+            raise UserError(f"unknown object {self.object!r}; choose from {', '.join(known)}")
         if self.hand not in HANDS:
             raise UserError(f"unknown hand {self.hand!r}")
         return self
