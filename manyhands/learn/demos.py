@@ -61,6 +61,16 @@ class Demos:
             raise UserError(f"asked for {n} demos, the dataset has {len(self.episodes)}")
         return Demos(self.episodes[:n], f"{self.source}[:{n}]")
 
+    def with_parts_held(self, parts: list[slice]) -> Demos:
+        """The same demos with the observation entries in ``parts`` held at each episode's first frame."""
+        episodes = []
+        for obs, actions in self.episodes:
+            held = obs.copy()
+            for part in parts:
+                held[:, part] = obs[0, part]
+            episodes.append((held, actions))
+        return Demos(episodes, self.source)
+
 
 def _episode(obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One episode as float32 2-D arrays of equal length."""

@@ -212,6 +212,12 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, torc
     if config.demos:
         demos = load_demos(config.demos, config.num_demos)
         check_spaces(demos, env.observation_space, env.action_space)
+        raw = env.unwrapped
+        if getattr(raw, "fixed_object_pose", False):
+            # Demos are recorded observing the object's live pose; this env observes the reset's
+            # pose all episode (the real robot's one ICP estimate), so show the demos that too.
+            layout = raw.observation_layout
+            demos = demos.with_parts_held([layout["object_pos"], layout["object_quat"]])
     env.close()
 
     policy, value = build_networks(config, obs_dim, act_dim)
