@@ -169,6 +169,12 @@ def test_dynamics_scales_and_ranges():
     assert all(0.5 <= d <= 1.5 for d in drawn) and np.ptp(drawn) > 0.3
     rnd.reset(seed=3)
     assert rnd.dynamics["object_density"] == drawn[3]
+    # ...from a stream of their own: the seed's scene is the one the nominal env draws.
+    base.reset(seed=3)
+    np.testing.assert_array_equal(rnd.object_pose()[0], base.object_pose()[0])
+    np.testing.assert_array_equal(rnd.data.mocap_pos, base.data.mocap_pos)
+    unseeded = [rnd.reset()[1] and rnd.dynamics["object_density"] for _ in range(3)]
+    assert len(set(unseeded)) == 3  # unseeded resets go on drawing
     with pytest.raises(ValueError):
         RelocateEnv("customized", finger_kp_scale=0.0)
     with pytest.raises(ValueError):

@@ -349,6 +349,7 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._obj_bodies = np.asarray(body_ids, dtype=np.intp)
         colliding = (m.geom_contype | m.geom_conaffinity) > 0
         self._obj_geoms = np.flatnonzero(np.isin(m.geom_bodyid, self._obj_bodies) & colliding)
+        self._dynamics_rng: np.random.Generator | None = None
         self._randomizer = DynamicsRandomizer(m, self.scales, self._obj_geoms, self._obj_bodies, self._finger_act_ids)
 
     def _object_body_ids(self) -> list[int]:
@@ -464,7 +465,12 @@ class ManyHandsEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         super().reset(seed=seed)
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
-        self.dynamics = self._randomizer.draw(m, self.np_random)  # the scales, a range drawn afresh
+        if seed is not None or self._dynamics_rng is None:
+            # The scales come from a stream of their own, spawned from the seed's: a seed's scene
+            # (object, target) is the same with or without dynamics ranges, so a recorded demo's
+            # scene and a fixed set of evaluation scenes stay what they are under randomization.
+            self._dynamics_rng = np.random.default_rng(self.np_random.bit_generator.seed_seq.spawn(1)[0])
+        self.dynamics = self._randomizer.draw(m, self._dynamics_rng)  # the scales, a range drawn afresh
         d.qpos[self._robot_qpos_ids] = self._init_robot_qpos
         d.ctrl[:] = self._init_ctrl
         self._reset_task()
