@@ -10,10 +10,13 @@ Demo sets (from one translated Minari dataset, ``--dataset``):
 
 * ``clean``: the dataset as it is.
 * ``noisy``: each demo executed again from its recorded scene (the episode's reset
-  seed) with time-correlated noise on its actions, AR(1) ``e_t = rho e_(t-1) +
-  sqrt(1 - rho^2) sigma xi_t``, clipped to the action range; the executed actions
-  and the states they led to are the demo, failed executions kept. Like a human's
-  demos the actions explain the states, but they wobble and drift, and some miss.
+  seed) with noise on its actions, AR(1) ``e_t = rho e_(t-1) + sqrt(1 - rho^2)
+  sigma xi_t`` (``--rho`` 0: white), clipped to the action range; the executed
+  actions and the states they led to are the demo, failed executions kept. Like a
+  human's demos the actions explain the states, but they wobble, and some miss
+  (Relocate-Adroit, sigma 0.1: 27 of 50 still succeed).
+* ``noisier``: the same with ``--sigma-high`` (0.2: 4 of 50 succeed): demos that
+  mostly fail, whose behaviour clone does not solve the task.
 
 Variants (each a set of ``manyhands train`` flags on top of the defaults):
 
@@ -165,12 +168,13 @@ def main() -> int:
     p.add_argument("--env", default="manyhands/Relocate-v0")
     p.add_argument("--hand", default="adroit")
     p.add_argument("--object", default="tomato_soup_can")
-    p.add_argument("--sets", default="noisy,clean", help="comma-separated: noisy, clean")
+    p.add_argument("--sets", default="noisy,clean,noisier", help="comma-separated: noisy, clean, noisier")
     p.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated, of " + ", ".join(VARIANTS))
-    p.add_argument("--clean-variants", default="default,mjrl", help="the variants run on the clean set")
+    p.add_argument("--clean-variants", default="default,mjrl", help="the variants run on the other sets")
     p.add_argument("--iterations", type=int, default=300)
     p.add_argument("--trajectories", type=int, default=20)
     p.add_argument("--sigma", type=float, default=0.1)
+    p.add_argument("--sigma-high", type=float, default=0.2, help="the noisier set's sigma")
     p.add_argument("--rho", type=float, default=0.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
@@ -179,20 +183,21 @@ def main() -> int:
     args = p.parse_args()
     variants = [v for v in args.variants.split(",") if v]
     unknown = [v for v in variants + args.clean_variants.split(",") if v not in VARIANTS]
-    if unknown or not 0 <= args.rho < 1 or args.sigma < 0:
+    if unknown or not 0 <= args.rho < 1 or min(args.sigma, args.sigma_high) < 0:
         p.error(f"unknown variants {unknown}" if unknown else "need 0 <= rho < 1 and sigma >= 0")
     os.environ["MINARI_DATASETS_PATH"] = args.minari_root
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     demo_sources = {"clean": args.dataset}
-    noisy = out / "demos_noisy.npz"
-    if "noisy" in args.sets.split(","):
-        if not noisy.exists():
-            arrays, stats = noisy_demos(args.dataset, args.sigma, args.rho, args.seed)
-            np.savez(out / "demos_noisy.tmp.npz", **arrays)
-            os.replace(out / "demos_noisy.tmp.npz", noisy)
-            (out / "demos_noisy.json").write_text(json.dumps(stats, indent=1))
-        demo_sources["noisy"] = str(noisy)
+    for demo_set, sigma in (("noisy", args.sigma), ("noisier", args.sigma_high)):
+        path = out / f"demos_{demo_set}.npz"
+        if demo_set in args.sets.split(","):
+            if not path.exists():
+                arrays, stats = noisy_demos(args.dataset, sigma, args.rho, args.seed)
+                np.savez(out / f"demos_{demo_set}.tmp.npz", **arrays)
+                os.replace(out / f"demos_{demo_set}.tmp.npz", path)
+                (out / f"demos_{demo_set}.json").write_text(json.dumps(stats, indent=1))
+            demo_sources[demo_set] = str(path)
     rows = []
     for demo_set in args.sets.split(","):
         names = variants if demo_set == "noisy" else args.clean_variants.split(",")
@@ -202,7 +207,8 @@ def main() -> int:
             result = train_and_eval(run, demo_sources[demo_set], VARIANTS[variant], args, args.minari_root)
             rows.append(summarize(f"{demo_set}/{variant}", run, result))
     summary = {"meta": {k: v for k, v in vars(args).items() if k != "json"},
-               "noisy_demos": json.loads((out / "demos_noisy.json").read_text()) if noisy.exists() else None,
+               "demo_sets": {name: json.loads((out / f"demos_{name}.json").read_text())
+                             for name in ("noisy", "noisier") if (out / f"demos_{name}.json").exists()},
                "rows": rows}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     lines = ["| run | train return (last 20) | train success (last 20) | first train success | eval success | eval return |",
