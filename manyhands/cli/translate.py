@@ -37,6 +37,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--retarget-config", type=Path, action="append", default=[], metavar="YAML",
                    help="a RetargetConfig YAML for the hand it names (repeatable); replaces that hand's "
                         "defaults, the per-task ones included")
+    p.add_argument("--replay-hold", type=float, default=None, metavar="SECONDS",
+                   help="after a demo's last action the replay check keeps the hand at its last targets this "
+                        "long and judges success then, for every task (default: per task, Flip mug 1 s, "
+                        "others 0: judged at the last action)")
     p.add_argument("--no-datasets", action="store_true", help="report only, write no datasets")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_translate)
@@ -73,7 +77,7 @@ def _translate(args: argparse.Namespace) -> int:
     config = TranslateConfig(
         actions=ActionConfig(cutoff_hz=args.cutoff_hz, feedforward=not args.no_feedforward),
         retarget=retarget, task_retarget=task_retarget, keep_failed=args.keep_failed, include_failed_sources=args.include_failed_sources,
-        finger_pose=args.finger_pose,
+        finger_pose=args.finger_pose, replay_hold=args.replay_hold,
     )
     with removed_if_left_empty(args.out):
         minari_root = None if args.no_datasets else args.out / "minari"
@@ -91,12 +95,15 @@ def _translate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        print(f"{'hand':10s} {'demos':>6s} {'success':>8s} {'kp mean':>8s} {'kp max':>8s} {'seconds':>8s}")
+        # "success" is judged after the replay hold; "at end" at the demo's last action.
+        print(f"{'hand':10s} {'demos':>6s} {'success':>8s} {'at end':>7s} {'kp mean':>8s} {'kp max':>8s} "
+              f"{'seconds':>8s}")
         for hand, row in summary["hands"].items():
             if not row["translated"]:
-                print(f"{hand:10s} {0:6d}        -        -        - {row['seconds']:8.1f}")
+                print(f"{hand:10s} {0:6d}        -       -        -        - {row['seconds']:8.1f}")
                 continue
             print(f"{hand:10s} {row['demos']:6d} {row['replay_success_rate']:8.0%} "
+                  f"{row['success_at_end'] / row['translated']:7.0%} "
                   f"{row['mean_keypoint_error_mm']:6.1f}mm {row['max_keypoint_error_mm']:6.1f}mm {row['seconds']:8.1f}")
         for failure in summary["failures"]:
             print(f"failed: {failure['source_episode']} -> {failure['hand']}: {failure['error']}")

@@ -8,8 +8,9 @@ Per (episode, hand) -- the unit of work of the process pool:
    talks to the retargeting optimizer);
 4. low-pass filter, inverse dynamics and env actions (:mod:`manyhands.retarget.actions`);
 5. open-loop replay in the hand's task env from the recorded scene
-   (:mod:`manyhands.retarget.replay`): success, tracking error, and the
-   observations / rewards a dataset needs.
+   (:mod:`manyhands.retarget.replay`): success (judged after a hold at the
+   last targets where the task has one, :func:`default_task_replay_holds`),
+   tracking error, and the observations / rewards a dataset needs.
 
 :func:`translate_folder` runs those jobs over a folder and several hands and
 writes one Minari dataset per (task, object, hand) with
@@ -45,7 +46,7 @@ from manyhands.retarget.actions import (
     tracking_error,
 )
 from manyhands.retarget.episode_keypoints import SourceTrajectory, extract_source, rebuild_scene, task_kwargs
-from manyhands.retarget.replay import ReplayResult, replay_actions
+from manyhands.retarget.replay import ReplayResult, check_hold_seconds, replay_actions
 
 DEFAULT_HANDS: tuple[str, ...] = ("allegro", "svh", "adroit")
 
@@ -118,6 +119,19 @@ def default_task_retarget_configs() -> dict[str, dict[str, Any]]:
     }}
 
 
+def default_task_replay_holds() -> dict[str, float]:
+    """Per task, seconds the replay check keeps the hand at its last targets before it judges success; others 0.
+
+    Flip mug, 1 s: the scripted operator stands the mug up in the last ~10 of
+    its 200 steps, and the replayed mug lags the operator's, so at the last
+    action many are still on their way up or rocking on their bottom. Judged
+    after the hold, the mug must stand upright with the hand still: the ones
+    that get there count, and a mug that passes upright at step 200 and falls
+    over does not (see docs/translate/README.md for the figures).
+    """
+    return {"manyhands/FlipMug-v0": 1.0}
+
+
 @dataclass(frozen=True)
 class TranslateConfig:
     """What a translation does besides the defaults of its stages."""
@@ -130,6 +144,22 @@ class TranslateConfig:
     keep_failed: bool = False  # keep demos whose replay failed (they are always reported)
     include_failed_sources: bool = False  # also translate episodes the operator did not solve
     finger_pose: str = "target"  # customized-hand finger keypoints at the PD targets or the simulated joints
+    # s the replay check holds the last targets before judging success, every task; None: task_replay_hold's
+    replay_hold: float | None = None
+    # task env id -> s of that hold where replay_hold is None; a task not listed: 0 (judged at the last action)
+    task_replay_hold: dict[str, float] = field(default_factory=default_task_replay_holds)
+
+    def __post_init__(self) -> None:
+        if self.replay_hold is not None:
+            check_hold_seconds(self.replay_hold)
+        for task, seconds in self.task_replay_hold.items():
+            check_hold_seconds(seconds, f"the replay hold of {task}")
+
+    def hold_seconds(self, task: str) -> float:
+        """Seconds the replay check of ``task``'s demos holds the last targets."""
+        if self.replay_hold is not None:
+            return float(self.replay_hold)
+        return float(self.task_replay_hold.get(task, 0.0))
 
 
 @dataclass
@@ -147,10 +177,11 @@ class TranslatedDemo:
     tracking: dict[str, float]  # replay vs the filtered reference, see actions.tracking_error
     seconds: float  # wall time of this job
     timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
+    hold_s: float = 0.0  # the replay check's hold asked for (replay.hold_steps says how many steps ran)
 
     @property
     def success(self) -> bool:
-        """Whether the open-loop replay solved the task."""
+        """Whether the open-loop replay solved the task (judged after the hold, where there is one)."""
         return self.replay.success
 
     @property
@@ -167,6 +198,8 @@ class TranslatedDemo:
             "mean_keypoint_error_mm": float(self.keypoint_error_mm.mean()),
             "max_keypoint_error_mm": float(self.keypoint_error_mm.max()),
             "replay_success": bool(self.success),
+            "replay_success_at_end": bool(self.replay.success_at_end),
+            "replay_hold_steps": int(self.replay.hold_steps),
             "action_saturation": float(self.translated.saturation),
             **{f"tracking_{k}": float(v) for k, v in self.tracking.items()},
         }
@@ -319,7 +352,8 @@ def translate_episode(path: str | Path, hand: str, config: TranslateConfig | Non
     timings["actions"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    replay = replay_actions(env, meta.seed, translated.actions, robot.qpos_ids, translated.codec)
+    hold_s = config.hold_seconds(meta.task)
+    replay = replay_actions(env, meta.seed, translated.actions, robot.qpos_ids, translated.codec, hold_s=hold_s)
     timings["replay"] = time.perf_counter() - t0
     n = len(replay.robot_qpos)
     tracking = tracking_error(replay.robot_qpos, translated.qpos[:n], flying=raw.hand.mounting == "flying")
@@ -328,7 +362,7 @@ def translate_episode(path: str | Path, hand: str, config: TranslateConfig | Non
     return TranslatedDemo(
         source_episode=path, hand=hand, task=meta.task, env_kwargs=kwargs, seed=meta.seed,
         translated=translated, replay=replay, keypoint_error_mm=1000.0 * kp_error, tracking=tracking,
-        seconds=time.perf_counter() - start, timings=timings,
+        seconds=time.perf_counter() - start, timings=timings, hold_s=hold_s,
     )
 
 
@@ -401,10 +435,11 @@ def _object_of(env_kwargs: dict[str, Any]) -> str | None:
 
 
 def _stats(demos: list[TranslatedDemo], keep_failed: bool) -> dict[str, Any]:
-    """The per-hand numbers of the report."""
+    """The per-hand numbers: ``replay_successes`` judged after the hold, ``success_at_end`` at the last action."""
     if not demos:
         return {"translated": 0, "demos": 0, "mean_keypoint_error_mm": None, "max_keypoint_error_mm": None,
-                "replay_success_rate": None, "seconds": 0.0}
+                "replay_success_rate": None, "replay_successes": 0, "success_at_end": 0, "success_after_hold": 0,
+                "passed_only_after_hold": 0, "lost_in_hold": 0, "replay_hold_s": [], "seconds": 0.0}
     errors = np.concatenate([d.keypoint_error_mm.ravel() for d in demos])
     tracking = {k: float(np.mean([d.tracking[k] for d in demos])) for k in demos[0].tracking}
     return {
@@ -413,6 +448,12 @@ def _stats(demos: list[TranslatedDemo], keep_failed: bool) -> dict[str, Any]:
         "mean_keypoint_error_mm": float(errors.mean()),
         "max_keypoint_error_mm": float(errors.max()),
         "replay_success_rate": float(np.mean([d.success for d in demos])),
+        "replay_successes": sum(d.success for d in demos),
+        "success_at_end": sum(d.replay.success_at_end for d in demos),
+        "success_after_hold": sum(d.replay.success_after_hold for d in demos),
+        "passed_only_after_hold": sum(d.success and not d.replay.success_at_end for d in demos),
+        "lost_in_hold": sum(d.replay.success_at_end and not d.success for d in demos),
+        "replay_hold_s": sorted({d.hold_s for d in demos}),
         "seconds": float(sum(d.seconds for d in demos)),
         "stage_seconds": {k: float(sum(d.timings.get(k, 0.0) for d in demos))
                           for k in ("source", "retarget", "actions", "replay", "cpu")},
