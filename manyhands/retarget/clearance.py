@@ -24,6 +24,19 @@ a robot finger may go as deep as the operator's did and no deeper, and a part th
 operator kept off the object (a thumb beside a bottle while the fingers touch it)
 stays off it too.
 
+Table clearance (:func:`table_gaps`): every robot hand geom keeps a margin above
+the table top, on every frame,
+
+    w_tab * sum_g max(0, m - n . (p_g - o))^2,
+
+with the table top the plane through ``o`` with upward normal ``n`` and ``p_g``
+geom g's lowest point along ``n`` (its support point). The track carries that
+plane per frame (:attr:`ObjectTrack.table_point`, ``table_normal``; by default
+the task scenes' table top, the plane z = 0 of their world). A hand that goes
+low beside an object would otherwise be retargeted through the table, and in
+the replay the table pushes it back, joints included (the SVH's little-finger
+palm segment, which drives its thumb's opposition).
+
 The object enters as an :class:`ObjectTrack`: copies of its collision geoms and
 the poses of their bodies per frame, read from the recorded scene. The robot
 side (mocap copies of the geoms beside the hand, the contact rows and their
@@ -49,6 +62,9 @@ OBSTACLE_TYPE = 2
 DISTANCE_CAP = 0.05
 # The parts of a hand for the per-part clearance: the palm (every hand body no finger joint moves), then the fingers.
 HAND_PARTS: tuple[str, ...] = ("palm",) + FINGERS
+# The task scenes' table top (manyhands.sim.scene): the plane z = 0 of their world, facing up.
+TABLE_POINT = (0.0, 0.0, 0.0)
+TABLE_NORMAL = (0.0, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -82,9 +98,22 @@ class ObjectTrack:
     # Per frame and contact landmark the operator's press (T, F, 3): its fingertip at the finger PD targets
     # minus its simulated fingertip, world vectors; zero where not measured.
     contact_press: np.ndarray | None = None
+    # The table top per frame, a point on it (T, 3) and its upward unit normal (T, 3), in the track's world;
+    # None: the task scenes' (TABLE_POINT, TABLE_NORMAL), as a track read from a task scene has it.
+    table_point: np.ndarray | None = None
+    table_normal: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.hand_distance)
+        if self.table_point is None:
+            self.table_point = np.tile(np.asarray(TABLE_POINT, dtype=float), (n, 1))
+        if self.table_normal is None:
+            self.table_normal = np.tile(np.asarray(TABLE_NORMAL, dtype=float), (n, 1))
+        if self.table_point.shape != (n, 3) or self.table_normal.shape != (n, 3):
+            raise UserError("ObjectTrack: table_point and table_normal must be (T, 3) for T frames")
+        if not (np.isfinite(self.table_point).all()
+                and np.allclose(np.linalg.norm(self.table_normal, axis=1), 1.0, atol=1e-6)):
+            raise UserError("ObjectTrack: the table's points must be finite and its normals unit vectors")
         if self.body_pos.shape != (n, len(self.bodies), 3) or self.body_rot.shape != (n, len(self.bodies), 3, 3):
             raise UserError("ObjectTrack: body poses must be (T, B, 3) and (T, B, 3, 3) for T distances")
         if self.contact_points is None:
@@ -134,6 +163,8 @@ class ObjectTrack:
             np.einsum("tij,tfj->tfi", rot, self.contact_points) + pos[:, None, :],  # NaN stays NaN
             None if self.part_distance is None else self.part_distance.copy(),
             np.einsum("tij,tfj->tfi", rot, self.contact_press),  # vectors: turned, not shifted
+            np.einsum("tij,tj->ti", rot, self.table_point) + pos,
+            np.einsum("tij,tj->ti", rot, self.table_normal),
         )
 
 
@@ -231,3 +262,74 @@ def part_distances(
     for k in np.flatnonzero(hand >= 0):
         out[hand[k]] = min(out[hand[k]], float(contacts.dist[k]))
     return out
+
+
+def hand_geoms(model: mujoco.MjModel, hand) -> np.ndarray:
+    """The colliding geoms of ``hand`` in ``model`` (those :func:`geom_parts` gives a part)."""
+    return np.flatnonzero(geom_parts(model, hand) >= 0)
+
+
+def lowest_points(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Each geom's lowest point along ``normal`` (n, 3; its support point in -normal) at ``data``'s geom poses.
+
+    Spheres, capsules, cylinders, ellipsoids and boxes are exact; a mesh's is its lowest vertex. Planes and
+    height fields (no hand has them) are refused.
+    """
+    down = -np.asarray(normal, dtype=float)
+    out = np.empty((len(geoms), 3))
+    for row, g in enumerate(geoms):
+        rot = data.geom_xmat[g].reshape(3, 3)
+        local = rot.T @ down  # the direction in the geom frame
+        size = model.geom_size[g]
+        kind = int(model.geom_type[g])
+        if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+            point = size[0] * local
+        elif kind in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER):
+            end = np.array([0.0, 0.0, np.copysign(size[1], local[2])])
+            if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                point = end + size[0] * local
+            else:  # the rim point furthest along the direction's radial part
+                radial = np.array([local[0], local[1], 0.0])
+                norm = np.linalg.norm(radial)
+                point = end + (size[0] * radial / norm if norm > 1e-12 else 0.0)
+        elif kind == mujoco.mjtGeom.mjGEOM_BOX:
+            point = np.copysign(size, local)
+        elif kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
+            scaled = size * local
+            point = size * scaled / np.linalg.norm(scaled)
+        elif kind == mujoco.mjtGeom.mjGEOM_MESH:
+            mesh = int(model.geom_dataid[g])
+            start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+            vertices = model.mesh_vert[start : start + count]
+            point = vertices[int(np.argmax(vertices @ local))].astype(float)
+        else:
+            raise UserError(f"table clearance: geom {model.geom(g).name!r} has a shape with no lowest point")
+        out[row] = data.geom_xpos[g] + rot @ point
+    return out
+
+
+def table_gaps(
+    model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray, point: np.ndarray, normal: np.ndarray,
+    margin: float, dof_expand: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Clearance missing (n,) -- ``margin`` minus the height above the table, > 0 -- of the ``geoms`` lower than the
+    margin at ``data``'s positions, and with ``dof_expand`` (nv, n_free) the gradients of their heights over the free
+    joints (n, n_free). The table is the plane through ``point`` with upward unit ``normal``.
+
+    A rigid body's support point moves with the body, so a height's gradient is the normal's component of that
+    point's Jacobian (the support point's own motion along the surface does not change the height to first order).
+    """
+    normal = np.asarray(normal, dtype=float)
+    low = lowest_points(model, data, geoms, normal)
+    height = (low - np.asarray(point, dtype=float)) @ normal
+    close = np.flatnonzero(height < margin)
+    gap = float(margin) - height[close]
+    if dof_expand is None:
+        return gap, None
+    mujoco.mj_comPos(model, data)
+    jac = np.empty((len(close), dof_expand.shape[1]))
+    point_jac = np.zeros((3, model.nv))
+    for row, k in enumerate(close):
+        mujoco.mj_jac(model, data, point_jac, None, low[k], int(model.geom_bodyid[geoms[k]]))
+        jac[row] = (normal @ point_jac) @ dof_expand
+    return gap, jac

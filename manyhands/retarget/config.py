@@ -9,7 +9,8 @@ scale the source; the rest is grouped by concern:
 * ``pinch`` (:class:`PinchConfig`): the DexPilot cost's pinch switching;
 * ``root`` (:class:`RootConfig`): root slack (shift and turn) of a flying hand, the arm's origin and wrist pose weight;
 * ``object_clearance`` (:class:`ClearanceConfig`): the offline object-clearance term;
-* ``contact`` (:class:`ContactConfig`): the offline contact-preserving term.
+* ``contact`` (:class:`ContactConfig`): the offline contact-preserving term;
+* ``table_clearance`` (:class:`TableClearanceConfig`): the offline table-clearance term.
 
 Fields left ``None`` (keypoints, scale, palm_offset) are filled from the hand by
 :meth:`RetargetConfig.resolve`:
@@ -213,6 +214,22 @@ class ContactConfig:
         _check(self.weight >= 0, f"RetargetConfig.contact.weight must be >= 0, got {self.weight}")
 
 
+@dataclass(frozen=True)
+class TableClearanceConfig:
+    """Table clearance (offline, when the object's track is given: it carries the table top; see
+    manyhands.retarget.clearance)."""
+
+    # On every frame each robot hand geom keeps this far above the table top (m); 0 turns the term off.
+    margin: float = 0.0
+    weight: float = 30.0  # cost per m^2 of clearance missing, on the keypoint errors' scale
+
+    def __post_init__(self) -> None:
+        for name in ("margin", "weight"):
+            _check(getattr(self, name) >= 0,
+                   f"RetargetConfig.table_clearance.{name} must be >= 0, got {getattr(self, name)}")
+        _check(self.margin <= 0.05, f"RetargetConfig.table_clearance.margin is at most 0.05 m, got {self.margin}")
+
+
 _GROUPS: dict[str, type] = {
     "keypoint_weights": KeypointWeights,
     "solver": SolverConfig,
@@ -221,6 +238,7 @@ _GROUPS: dict[str, type] = {
     "root": RootConfig,
     "object_clearance": ClearanceConfig,
     "contact": ContactConfig,
+    "table_clearance": TableClearanceConfig,
 }
 
 # The earlier flat field names -> (group, field): still read from YAML and accepted as keywords.
@@ -251,6 +269,8 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "clearance_weight": ("object_clearance", "weight"),
     "clearance_per_part": ("object_clearance", "per_part"),
     "contact_weight": ("contact", "weight"),
+    "table_margin": ("table_clearance", "margin"),
+    "table_weight": ("table_clearance", "weight"),
 }
 
 
@@ -271,6 +291,7 @@ class RetargetConfig:
     root: RootConfig = field(default_factory=RootConfig)
     object_clearance: ClearanceConfig = field(default_factory=ClearanceConfig)
     contact: ContactConfig = field(default_factory=ContactConfig)
+    table_clearance: TableClearanceConfig = field(default_factory=TableClearanceConfig)
 
     def __init__(
         self,
@@ -285,10 +306,12 @@ class RetargetConfig:
         root: RootConfig | None = None,
         object_clearance: ClearanceConfig | None = None,
         contact: ContactConfig | None = None,
+        table_clearance: TableClearanceConfig | None = None,
         **flat: Any,
     ) -> None:
         given = {"keypoint_weights": keypoint_weights, "solver": solver, "online": online, "pinch": pinch,
-                 "root": root, "object_clearance": object_clearance, "contact": contact}
+                 "root": root, "object_clearance": object_clearance, "contact": contact,
+                 "table_clearance": table_clearance}
         groups = {name: value if value is not None else cls() for (name, cls), value in
                   zip(_GROUPS.items(), given.values())}
         changes: dict[str, dict[str, Any]] = {}

@@ -13,9 +13,10 @@ search judged steps on a different function than it descended); with E it reads
 ``alpha (x - x_prev)^T E^T E (x - x_prev)``, i.e. it penalizes every joint,
 coupled ones included, as the paper's ``q^R`` does. Two optional terms: root slack
 (a quadratic cost on the flying root's translations, and on its hinge angles for
-rotation slack, when they are among x) and
+rotation slack, when they are among x),
 object clearance (:mod:`manyhands.retarget.clearance`, for frames given a
-``required`` clearance).
+``required`` clearance) and table clearance (every hand geom a margin above the
+table top, for frames given the ``table`` plane; :func:`~manyhands.retarget.clearance.table_gaps`).
 
 One function, :meth:`KeypointProblem.evaluate`, computes the objective, its
 gradient and its Gauss-Newton matrix; :meth:`~KeypointProblem.cost`,
@@ -43,6 +44,7 @@ import numba
 import numpy as np
 
 from manyhands.errors import UserError
+from manyhands.retarget.clearance import hand_geoms, table_gaps
 from manyhands.retarget.kinematics import HandKinematics
 from manyhands.retarget.tree import KinematicTree, tree_kinematics
 
@@ -265,6 +267,8 @@ class KeypointProblem:
         slack_weight: float = 1.0,
         clearance_weight: float = 0.0,
         rotation_slack_weight: float = 0.0,
+        table_weight: float = 0.0,
+        table_margin: float = 0.0,
     ) -> None:
         if kin.include_root and kin.hand.mounting != "arm":
             raise UserError(
@@ -303,6 +307,10 @@ class KeypointProblem:
         # Object clearance (kinematics built with obstacles): the term is on for a frame
         # given a required clearance, with the obstacle poses set on the kinematics.
         self.clearance_weight = float(clearance_weight)
+        # Table clearance: every colliding hand geom at least table_margin above the table top (rows on frames
+        # given the table plane), table_weight per m^2 missing.
+        self.table_weight, self.table_margin = float(table_weight), float(table_margin)
+        self._table_geoms = hand_geoms(kin.model, kin.hand) if self.table_active else np.zeros(0, dtype=int)
         # Placeholders for the derivative outputs of an evaluation without derivatives.
         self._no_jac, self._no_grad, self._no_hess = np.empty((0, kin.n_free)), np.empty(0), np.empty((0, 0))
         # Load the compiled kernels now, not inside the first frame (whose time budget they would eat).
@@ -315,6 +323,11 @@ class KeypointProblem:
         """Robot keypoints (K, 3) in the root frame at free joints x."""
         return self.tree.positions(x)
 
+    @property
+    def table_active(self) -> bool:
+        """Whether the table-clearance term is on (a weight and a margin); frames then pass the table plane."""
+        return self.table_weight > 0 and self.table_margin > 0
+
     def _clearance_active(self, required: float | np.ndarray | None) -> bool:
         return required is not None and self.clearance_weight > 0 and len(self.kin.obstacle_mocap) > 0
 
@@ -326,16 +339,18 @@ class KeypointProblem:
         weights: np.ndarray | None = None,
         required: float | np.ndarray | None = None,
         derivatives: bool = False,
+        table: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> Evaluation:
         """The objective at x (smoothness about x_prev when given; clearance when ``required`` is given: one
-        distance, or one per hand part of :data:`~manyhands.retarget.clearance.HAND_PARTS`).
+        distance, or one per hand part of :data:`~manyhands.retarget.clearance.HAND_PARTS`; table clearance when
+        the term is on and ``table``, a point on the table top and its upward unit normal, is given).
 
         With ``derivatives``, also half the gradient and the Gauss-Newton matrix.
         """
         prev = None if x_prev is None else np.ascontiguousarray(x_prev, dtype=float)
         return self._evaluate(
             np.ascontiguousarray(x, dtype=float), self._target_vector(targets), self._row_weights(weights), prev,
-            required, derivatives,
+            required, derivatives, table,
         )
 
     @staticmethod
@@ -348,7 +363,7 @@ class KeypointProblem:
 
     def _evaluate(
         self, x: np.ndarray, target: np.ndarray, sqrt_w: np.ndarray, x_prev: np.ndarray | None,
-        required: float | np.ndarray | None, derivatives: bool,
+        required: float | np.ndarray | None, derivatives: bool, table: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> Evaluation:
         """:meth:`evaluate` on prepared arguments (the solver's entry: it prepares them once a frame)."""
         n, k = x.shape[0], self.tree.n_sites
@@ -370,6 +385,15 @@ class KeypointProblem:
             if derivatives:
                 grad -= self.clearance_weight * (cjac.T @ gap)
                 hess += self.clearance_weight * (cjac.T @ cjac)
+        if table is not None and self.table_active:
+            kin = self.kin
+            kin.positions(x)  # the geom poses at x
+            gap, tjac = table_gaps(kin.model, kin.data, self._table_geoms, table[0], table[1], self.table_margin,
+                                   kin.dof_expand if derivatives else None)
+            cost += self.table_weight * float(gap @ gap)
+            if derivatives:
+                grad -= self.table_weight * (tjac.T @ gap)
+                hess += self.table_weight * (tjac.T @ tjac)
         if not derivatives:
             return Evaluation(cost, None, None, pos, root)
         return Evaluation(cost, grad, hess, pos, root)
@@ -381,9 +405,10 @@ class KeypointProblem:
         x_prev: np.ndarray | None = None,
         weights: np.ndarray | None = None,
         required: float | np.ndarray | None = None,
+        table: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> float:
         """Objective value: weighted squared residuals plus alpha ||q - q_prev||^2 (when x_prev is given)."""
-        return self.evaluate(x, targets, x_prev, weights, required).cost
+        return self.evaluate(x, targets, x_prev, weights, required, table=table).cost
 
     def gradient(
         self,
@@ -392,9 +417,10 @@ class KeypointProblem:
         x_prev: np.ndarray | None = None,
         weights: np.ndarray | None = None,
         required: float | np.ndarray | None = None,
+        table: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray:
         """Analytic gradient of :meth:`cost` (smoothness term included)."""
-        return 2.0 * self.evaluate(x, targets, x_prev, weights, required, derivatives=True).half_gradient
+        return 2.0 * self.evaluate(x, targets, x_prev, weights, required, derivatives=True, table=table).half_gradient
 
     # ----------------------------------------------------------------- solve
 
@@ -406,6 +432,7 @@ class KeypointProblem:
         weights: np.ndarray | None = None,
         *,
         required: float | np.ndarray | None = None,
+        table: tuple[np.ndarray, np.ndarray] | None = None,
         damping: float = DAMPING_START,
         max_iters: int = 30,
         tol: float = 1e-5,
@@ -416,6 +443,7 @@ class KeypointProblem:
         decrease below ``rtol``, ``max_iters`` or the deadline.
 
         ``required``: this frame's object clearance (m; per hand part, or None: no clearance term).
+        ``table``: this frame's table top (a point, the upward unit normal; None: no table-clearance term).
         ``damping``: the Levenberg damping to start with -- pass the previous frame's
         :attr:`FrameSolution.damping`: successive frames are alike, and a nearly flat
         direction (a finger whose keypoints barely move with one joint) keeps needing
@@ -430,7 +458,7 @@ class KeypointProblem:
         prev = None if x_prev is None else np.ascontiguousarray(x_prev, dtype=float)
 
         def evaluate(at: np.ndarray) -> Evaluation:
-            return self._evaluate(at, target, sqrt_w, prev, required, True)
+            return self._evaluate(at, target, sqrt_w, prev, required, True, table)
 
         current = evaluate(x)
         cost = current.cost

@@ -28,7 +28,9 @@ robot-object distances below what the operator's hand kept
 part's distance on every frame); and where the track carries the operator's
 fingertip contacts, the contact term pulls each robot fingertip onto the point the
 operator's touched (:mod:`manyhands.retarget.contacts`), as extra keypoint rows
-with per-frame weights in the same objective.
+with per-frame weights in the same objective. Table clearance
+(``config.table_clearance``, with an :class:`ObjectTrack`, which carries the
+table top) keeps every hand geom a margin above the table on every frame.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from manyhands.errors import UserError
-from manyhands.retarget.clearance import ObjectTrack
+from manyhands.retarget.clearance import ObjectTrack, hand_geoms, lowest_points
 from manyhands.retarget.config import RetargetConfig
 from manyhands.retarget.contacts import contact_targets
 from manyhands.retarget.keypoints import SourceKeypoints, as_source, palm_anchored_targets
@@ -108,9 +110,11 @@ def position_problem(
     frame = [config.root.arm_pose_weight] * len(WRIST_FRAME_SITES) if chain else []
     weights = [config.weight_of(lm) for _, lm in config.keypoints] + frame + [0.0] * len(rows)
     task = list(range(k + len(frame))) + [kp for kp, _ in rows]
+    table = config.table_clearance if objects is not None else None  # the track carries the table top
     return KeypointProblem(
         kin, task, [-1] * len(task), weights, config.solver.alpha, config.root.slack_weight, clearance.weight,
         rotation_slack_weight=config.root.rotation_slack_weight,
+        table_weight=table.weight if table else 0.0, table_margin=table.margin if table else 0.0,
     )
 
 
@@ -222,9 +226,9 @@ def retarget_trajectory(
     shift = np.zeros((n_frames, 3))  # root slack: the palm's shift off the wrist anchor, root frame
     required = np.full(n_frames, np.nan)
     part_required = None  # (T, P): the per-part clearance, on every frame
+    if (len(kin.obstacle_mocap) or problem.table_active) and not chain:
+        objects = _objects_in_rest_frame(objects, src, local["palm"] - anchor, problem)
     if len(kin.obstacle_mocap):
-        if not chain:
-            objects = _objects_in_rest_frame(objects, src, local["palm"] - anchor, problem)
         required = objects.required(config.object_clearance.margin)
         if config.object_clearance.per_part:
             part_required = objects.part_required(config.object_clearance.margin)
@@ -237,8 +241,9 @@ def retarget_trajectory(
             frame_required = None if np.isnan(required[t]) else float(required[t])
             if part_required is not None:
                 frame_required = part_required[t]
+        table = (objects.table_point[t], objects.table_normal[t]) if problem.table_active else None
         sol = _solve_frame(problem, config, row_targets[t], row_weights[t], sol, rms_prev, frame_required,
-                           x_start if chain else None)
+                           x_start if chain else None, table)
         rms_prev = np.sqrt(sol.cost / float(row_weights[t].sum()))
         frame_ms[t] = 1e3 * (time.perf_counter() - start)
         xs[t], iterations[t] = sol.x, sol.iterations
@@ -251,6 +256,8 @@ def retarget_trajectory(
         turn = _root_turns(problem, xs)
         angle = np.arccos(np.clip((np.trace(turn, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
         info["max_root_turn_deg"] = float(np.degrees(angle.max()))
+    if problem.table_active:
+        info["min_table_height_mm"] = _lowest_height(problem, xs, objects)
     if len(kin.obstacle_mocap):
         info["clearance_frames"] = n_frames if part_required is not None else int(np.isfinite(required).sum())
     if rows:
@@ -293,12 +300,13 @@ def retarget_trajectory(
 
 
 def _solve_frame(problem: KeypointProblem, config: RetargetConfig, targets: np.ndarray, weights: np.ndarray,
-                 previous, rms_prev: float, required: float | np.ndarray | None, base: np.ndarray | None):
+                 previous, rms_prev: float, required: float | np.ndarray | None, base: np.ndarray | None,
+                 table: tuple[np.ndarray, np.ndarray] | None = None):
     """One frame: cold starts for the first, else warm-started from the previous frame's solution (cold
     starts too when the weighted RMS error jumped past ``rms_prev``, the previous frame's); ``base``: the
-    non-finger joints the first frame's cold starts keep (an arm's)."""
+    non-finger joints the first frame's cold starts keep (an arm's); ``table``: the frame's table top."""
     solver = config.solver
-    limits = {"tol": solver.tol, "rtol": solver.rtol}
+    limits = {"tol": solver.tol, "rtol": solver.rtol, "table": table}
     weight_sum = float(weights.sum())
     if previous is None:
         return problem.solve_multistart(
@@ -324,6 +332,18 @@ def _solve_frame(problem: KeypointProblem, config: RetargetConfig, targets: np.n
         else:
             sol.damping = rescue.damping  # the damping carries on from the last solve, as it always has
     return sol
+
+
+def _lowest_height(problem: KeypointProblem, xs: np.ndarray, objects: ObjectTrack) -> float:
+    """The lowest any hand geom comes above the table top over the solved frames (mm; negative: into it)."""
+    kin = problem.kin
+    geoms = hand_geoms(kin.model, kin.hand)
+    lowest = np.inf
+    for t, x in enumerate(xs):
+        kin.positions(x)
+        low = lowest_points(kin.model, kin.data, geoms, objects.table_normal[t])
+        lowest = min(lowest, float(((low - objects.table_point[t]) @ objects.table_normal[t]).min()))
+    return 1e3 * lowest
 
 
 def _root_turns(problem: KeypointProblem, xs: np.ndarray) -> np.ndarray:
