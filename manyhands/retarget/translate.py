@@ -108,14 +108,20 @@ def default_task_retarget_configs() -> dict[str, dict[str, Any]]:
     the palm move so that they can get there (replay over 50 demos: Allegro 20 % ->
     58 % with the touched points, 64 % with the press; Adroit 10 % -> 44 % -> 54 %;
     slack or contact alone does less).
+
+    Flip mug, xArm6 + Allegro: the wrist-pose rows at weight 1 instead of 10 (a
+    fingertip weighs 1), so the palm may move towards the fingertips' targets as the
+    flying Allegro's root slack lets it (replay over 50 flip demos from Flip's own
+    arm base: 13 of 50 at 10, 33 of 50 at 1; docs/sim2real/training.md#demos).
     """
-    from manyhands.retarget.config import RetargetConfig
+    from manyhands.retarget.config import RetargetConfig, RootConfig
 
     contact_grasp = {"root_slack": 0.04, "root_slack_weight": 0.3, "contact_weight": 20.0}
     return {"manyhands/FlipMug-v0": {
         "svh": RetargetConfig(hand="svh", clearance=0.02),
         "allegro": RetargetConfig(hand="allegro", **contact_grasp),
         "adroit": RetargetConfig(hand="adroit", **contact_grasp),
+        "xarm6_allegro": RetargetConfig(hand="xarm6_allegro", root=RootConfig(arm_pose_weight=1.0)),
     }}
 
 

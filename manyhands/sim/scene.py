@@ -5,7 +5,8 @@ plane, drawn as a 1.2 x 1.2 m board) with its centre at the origin; the operator
 palm down over the table has its wrist frame aligned with the world (the frame
 convention of :mod:`manyhands.robots.base`). Objects are placed around the
 origin; a flying hand is put where the task wants the wrist; an arm-mounted hand
-has its arm base on the table's near right corner (:data:`ARM_BASE_POS`).
+has its arm base on the table's near right corner (:data:`DEFAULT_ARM_BASE`), or
+where its task puts it (:class:`ArmBase`, :func:`place_arm_base`).
 
 The scene is built into a copy of the hand's own spec (no ``attach``), so every
 name of the hand stays exactly as :class:`~manyhands.robots.base.RobotHand` lists it.
@@ -13,6 +14,7 @@ name of the hand stays exactly as :class:`~manyhands.robots.base.RobotHand` list
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -53,6 +55,35 @@ class PhysicsOptions:
     jacobian: mujoco.mjtJacobian = mujoco.mjtJacobian.mjJAC_SPARSE
 
 
+@dataclass(frozen=True)
+class ArmBase:
+    """Where an arm-mounted hand's base stands in a task scene: on the table plane, turned about z.
+
+    The scene is the one home of this pose: the env's start pose (IK from the arm's
+    home key), the translation's arm base frame, the real twin (a copy of the env's
+    ``spec_scene``) and the deploy's observation (forward kinematics on the env's
+    model) all read it from the scene's base body, never from this class or a constant.
+    A task whose demos the default base cannot reach gives its own (Flip mug).
+    """
+
+    pos: tuple[float, float, float] = ARM_BASE_POS  # m, world; z = 0 stands it on the table top
+    yaw: float = ARM_BASE_YAW  # rad about world z: the base's x axis (the arm's home direction)
+
+    def __post_init__(self) -> None:
+        if len(self.pos) != 3 or not all(math.isfinite(float(v)) for v in self.pos):
+            raise ValueError(f"ArmBase.pos must be 3 finite numbers (m), got {self.pos!r}")
+        if not math.isfinite(float(self.yaw)):
+            raise ValueError(f"ArmBase.yaw must be a finite angle (rad), got {self.yaw!r}")
+
+    @property
+    def quat(self) -> np.ndarray:
+        """The base's orientation, w-x-y-z."""
+        return yaw_quat(self.yaw)
+
+
+DEFAULT_ARM_BASE = ArmBase()
+
+
 def yaw_quat(yaw: float) -> np.ndarray:
     """Quaternion of a rotation by ``yaw`` about the world z axis."""
     return np.array([np.cos(0.5 * yaw), 0.0, 0.0, np.sin(0.5 * yaw)])
@@ -76,6 +107,20 @@ def top_level_body(spec: mujoco.MjSpec, body: mujoco.MjsBody) -> mujoco.MjsBody:
     return body
 
 
+def arm_base_body(spec: mujoco.MjSpec, hand: RobotHand) -> mujoco.MjsBody:
+    """The top-level body of an arm-mounted hand in ``spec``: its arm's base."""
+    if hand.mounting != "arm":
+        raise ValueError(f"hand {hand.name!r} is {hand.mounting}, it has no arm base")
+    return top_level_body(spec, spec.site(hand.palm_site).parent)
+
+
+def place_arm_base(spec: mujoco.MjSpec, hand: RobotHand, base: ArmBase) -> None:
+    """Stand an arm-mounted hand's base at ``base`` in a scene spec (before it is compiled)."""
+    body = arm_base_body(spec, hand)
+    body.pos = np.asarray(base.pos, dtype=float)
+    body.quat = base.quat
+
+
 def new_scene(
     hand: RobotHand,
     wrist_pos,
@@ -88,10 +133,11 @@ def new_scene(
     """A scene spec holding ``hand`` (copied), the table, lights and cameras.
 
     A flying hand's root body (the wrist frame) is put at ``wrist_pos`` /
-    ``wrist_quat``; an arm-mounted hand's base goes to :data:`ARM_BASE_POS` (the
-    env then solves for the arm pose that puts the wrist there). Skyboxes of the
-    hand's model are dropped for the scene's own, and so are its sensors unless
-    ``keep_hand_sensors``.
+    ``wrist_quat``; an arm-mounted hand's base goes to :data:`DEFAULT_ARM_BASE`
+    (a task that needs it elsewhere moves it with :func:`place_arm_base` in its
+    ``_build_task``; the env then solves for the arm pose that puts the wrist
+    there). Skyboxes of the hand's model are dropped for the scene's own, and so
+    are its sensors unless ``keep_hand_sensors``.
     """
     spec = hand.spec.copy()
     spec.modelname = f"{hand.name}_scene"
@@ -112,10 +158,7 @@ def new_scene(
         root.pos = np.asarray(wrist_pos, dtype=float)
         root.quat = np.asarray(wrist_quat, dtype=float)
     else:
-        palm_body = spec.site(hand.palm_site).parent
-        base = top_level_body(spec, palm_body)
-        base.pos = np.asarray(ARM_BASE_POS, dtype=float)
-        base.quat = yaw_quat(ARM_BASE_YAW)
+        place_arm_base(spec, hand, DEFAULT_ARM_BASE)
     if not keep_hand_sensors:
         # No task reads them and they cost time every substep (Adroit brings 61,
         # touch sensors among them); the tasks add the sensors they use.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import ClassVar
 
 import mujoco
 import numpy as np
@@ -12,7 +13,7 @@ from manyhands.geometry import axis_angle_quat, quat_mul
 from manyhands.robots.base import RobotHand
 from manyhands.sim.env import ManyHandsEnv
 from manyhands.sim.objects import OBJECTS, add_free_object
-from manyhands.sim.scene import yaw_quat
+from manyhands.sim.scene import ArmBase, place_arm_base, yaw_quat
 from manyhands.sim.ycb import add_ycb_mesh_geoms, check_ycb_root
 
 MUG_XY_RANGE = 0.10  # start xy ~ U(-0.1, 0.1) m
@@ -26,6 +27,16 @@ SUCCESS_BONUS = 10.0
 SETTLE_LINEAR_SPEED = 0.03  # m/s
 SETTLE_ANGULAR_SPEED = 0.5  # rad/s
 SETTLE_TIME = 0.1  # s (5 control steps): the suggested settle_time
+# An arm-mounted hand's base (the xarm6_allegro's): on the table's left edge (+y, the
+# operator stands at -x), 0.15 m towards the operator from the centre, turned so that
+# the arm's home direction points at the start wrist (its first joint near 0 there).
+# The operator's wrist goes around and low behind the mug: from the scene's default
+# corner (-0.40, -0.45) that is ~0.85 m out, 5-10 cm over the table, out of the arm's
+# reach. From here damped least-squares IK follows the wrist of 48 of the 50 recorded
+# demos within 5 mm and 3 degrees all the way (99.4 % of all frames; the worst frame
+# 34 mm off); the nearest hand keypoint comes 14.5 cm from the base's axis, the mug 39 cm
+# (docs/sim2real/training.md#demos).
+FLIP_ARM_BASE = ArmBase(pos=(-0.15, 0.50, 0.0), yaw=math.radians(-104.0))
 
 
 # -- reward terms, echoed in info["reward_<name>"]
@@ -86,9 +97,12 @@ class FlipMugEnv(ManyHandsEnv):
     seed 1000). ``stage1``: the mug raised past 45 degrees; ``stage2``: success.
 
     ## Start state
-    The hand palm down above the table (wrist at (-0.15, 0, 0.25) m); the mug
+    The hand palm down above the table (wrist at (-0.17, 0, 0.22) m); the mug
     at rest on its side (found once by letting it settle), shifted to xy ~
-    U(-0.1, 0.1) m and turned by yaw ~ U(0, pi).
+    U(-0.1, 0.1) m and turned by yaw ~ U(0, pi). An arm-mounted hand's base
+    stands at ``arm_base`` (:data:`FLIP_ARM_BASE`: (-0.15, 0.50) on the table's
+    left edge, turned by -104 degrees; the other tasks keep the scene's default
+    corner, from which the flip's wrist poses are out of the arm's reach).
 
     ## Episode end
     Truncated after 200 steps (control period 5 x 4 ms = 20 ms) or on instability.
@@ -103,7 +117,8 @@ class FlipMugEnv(ManyHandsEnv):
     ## Version history
     * v0: first release. Later in v0: ``settle_time`` (see above); the palm angular speed of a unit action is 6 rad/s
       (``palm_angular_speed``; the other tasks keep 1.57 rad/s), as operators turn
-      the wrist at up to ~4 rad/s (95th percentile) in a flip.
+      the wrist at up to ~4 rad/s (95th percentile) in a flip; an arm-mounted hand's base at
+      ``arm_base`` instead of the scene's default corner (flying hands are unchanged).
     """
 
     task_name = "flip_mug"
@@ -112,6 +127,7 @@ class FlipMugEnv(ManyHandsEnv):
     horizon = 200
     wrist_pos = (-0.17, 0.0, 0.22)
     palm_angular_speed = 6.0  # rad/s: a flip turns the wrist half a turn in about a second
+    arm_base: ClassVar[ArmBase] = FLIP_ARM_BASE  # where an arm-mounted hand's base stands (see above)
 
     def __init__(
         self, hand: str | RobotHand = "customized", *, ycb_root: str | Path | None = None, settle_time: float = 0.0,
@@ -125,6 +141,8 @@ class FlipMugEnv(ManyHandsEnv):
         super().__init__(hand, **kwargs)
 
     def _build_task(self, spec: mujoco.MjSpec) -> None:
+        if self.hand.mounting == "arm":
+            place_arm_base(spec, self.hand, self.arm_base)
         if self.ycb_root is None:
             add_free_object(spec, "mug")
         else:
