@@ -4,6 +4,15 @@ Each scale is a positive float (fixed) or a ``(low, high)`` range, from which
 every reset draws a fresh value with the env's ``np_random``. The scales live in
 the model (not in the MuJoCo state), so a replay from a state needs an env with
 the same drawn values (``env.dynamics``).
+
+Writing ``body_mass`` / ``body_inertia`` is not enough on its own: MuJoCo derives
+constants from them at compile time (``dof_M0``, ``body_invweight0``,
+``dof_invweight0``, ``body_subtreemass``), and for a *simple* body such as a free
+object it takes the mass matrix straight from ``dof_M0``. Left stale, a 2x denser
+object weighs twice as much (gravity reads ``body_mass``) but accelerates like the
+nominal one under every contact force, which blew up grasps under domain
+randomization (issue #16; docs/sim2real/training.md#the-mass-matrix-of-a-randomized-object).
+:func:`refresh_mass_constants` recomputes them.
 """
 
 from __future__ import annotations
@@ -30,6 +39,15 @@ def check_scale(name: str, value: Scale) -> Scale:
     return float(value)
 
 
+def refresh_mass_constants(model: mujoco.MjModel, scratch: mujoco.MjData) -> None:
+    """Recompute the constants MuJoCo derives from masses, inertias and armature (``mj_setConst``).
+
+    ``scratch`` is an ``MjData`` of ``model`` that holds no state anyone needs:
+    ``mj_setConst`` works in it at ``qpos0``. On an unchanged model it changes nothing.
+    """
+    mujoco.mj_setConst(model, scratch)
+
+
 class DynamicsRandomizer:
     """Applies the scales to the nominal model values they multiply (read once, from the compiled model)."""
 
@@ -42,6 +60,7 @@ class DynamicsRandomizer:
         self.scales = dict(scales)
         self._geoms, self._bodies, self._fingers = object_geoms, object_bodies, finger_actuators
         m = model
+        self._scratch = mujoco.MjData(model)  # for refresh_mass_constants, never the env's data
         self._nominal = {
             "friction": m.geom_friction[object_geoms].copy(),
             "mass": m.body_mass[object_bodies].copy(),
@@ -52,7 +71,7 @@ class DynamicsRandomizer:
         }
 
     def draw(self, model: mujoco.MjModel, rng: np.random.Generator) -> dict[str, float]:
-        """Draw the scales (a range draws from ``rng``), write them into ``model``; the values drawn."""
+        """Draw the scales (a range draws from ``rng``), write them into ``model`` (the one given at init); the values drawn."""
         m, nominal = model, self._nominal
         values = {}
         for name, scale in self.scales.items():
@@ -60,6 +79,7 @@ class DynamicsRandomizer:
         m.geom_friction[self._geoms] = nominal["friction"] * values["object_friction"]
         m.body_mass[self._bodies] = nominal["mass"] * values["object_density"]
         m.body_inertia[self._bodies] = nominal["inertia"] * values["object_density"]
+        refresh_mass_constants(m, self._scratch)  # else the object keeps its nominal mass matrix
         # Position actuators: force = gain * ctrl + bias_p * q + bias_d * qdot, with
         # gain = kp = -bias_p and bias_d = -kd.
         m.actuator_gainprm[self._fingers, 0] = nominal["gain"] * values["finger_kp"]

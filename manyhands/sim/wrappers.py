@@ -6,7 +6,8 @@ wrapper adds, per episode:
 
 * **object size**: every geom of the object body (and of the target marker, which
   shares its meshes) scaled uniformly about the body frame, mass x s^3 and
-  inertia x s^5 (density unchanged), the object lifted or lowered so it starts at
+  inertia x s^5 (density unchanged), MuJoCo's mass-derived constants recomputed
+  (:func:`~manyhands.sim.dynamics.refresh_mass_constants`), the object lifted or lowered so it starts at
   rest on the table (table top z = 0, the body frame at the object's centre);
 * **joint damping and armature** of every robot joint (arm / root and fingers);
 * **action latency** of k control steps, k drawn per episode: the action given at
@@ -34,6 +35,7 @@ import mujoco
 import numpy as np
 
 from manyhands.errors import UserError
+from manyhands.sim.dynamics import refresh_mass_constants
 from manyhands.sim.randomization import DomainRandomization
 
 TABLE_TOP_Z = 0.0  # manyhands.sim.scene: the table top is the plane z = 0
@@ -98,6 +100,7 @@ class DomainRandomizationWrapper(gymnasium.Wrapper):
             "body_ipos": m.body_ipos[self._obj].copy(),
             "timestep": float(m.opt.timestep),
         }
+        self._scratch = mujoco.MjData(m)  # for refresh_mass_constants, never the env's data
         self._pending: deque[np.ndarray] = deque()
         self.sampled: dict[str, float | int] = {}
         self.last_timestep = self._nominal["timestep"]
@@ -116,6 +119,7 @@ class DomainRandomizationWrapper(gymnasium.Wrapper):
         m.bvh_aabb[self._bvh] = n["bvh_aabb"]
         m.body_ipos[self._obj] = n["body_ipos"]
         m.opt.timestep = n["timestep"]
+        refresh_mass_constants(m, self._scratch)  # the armature enters dof_M0 and the invweights
 
     def _scale_object(self, s: float) -> None:
         m, n = self._model, self._nominal
@@ -155,6 +159,8 @@ class DomainRandomizationWrapper(gymnasium.Wrapper):
             # After the env's reset, which writes mass and inertia from its own nominal x density.
             m.body_mass[self._obj] *= size**3
             m.body_inertia[self._obj] *= size**5
+            # The object is a simple body: MuJoCo's mass matrix for it is dof_M0, not body_mass.
+            refresh_mass_constants(m, self._scratch)
         codec, d = self._base.action_codec, self._base.data
         hold = np.zeros(codec.n_actions, dtype=np.float32)
         hold[6:] = np.clip(codec.encode_fingers(d.ctrl[self._base.finger_actuator_ids]), -1.0, 1.0)
