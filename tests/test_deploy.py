@@ -188,3 +188,22 @@ def test_no_xarm_controller_is_one_line():
 
     with pytest.raises(UserError, match="no xArm controller at 127.0.0.1"):
         XArm.connect("127.0.0.1")
+
+
+def test_the_twins_heavier_object_has_the_mass_matrix_of_its_mass(env):
+    """The gap's object mass scale reaches MuJoCo's mass matrix, not gravity alone (dof_M0 refreshed)."""
+    import mujoco
+
+    scene = TwinScene(env, RealityGap())
+    try:
+        m = scene.twin.model
+        obj = m.body("object").id
+        dof = m.jnt_dofadr[m.body_jntadr[obj]]
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        full = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, full)
+        assert m.body_mass[obj] > 2.0 * env.model.body_mass[env.object_body_id]  # the gap's 2.5
+        np.testing.assert_allclose(np.diag(full)[dof:dof + 3], m.body_mass[obj], rtol=1e-9)
+    finally:
+        scene.close()

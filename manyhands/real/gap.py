@@ -28,6 +28,7 @@ from manyhands.geometry import axis_angle_quat, quat_to_mat
 from manyhands.real.calibration import CameraIntrinsics, rigid
 from manyhands.real.synthetic_depth import _MJ_TO_CV, CAMERA_POS, CAMERA_TARGET, D435Noise, d435_intrinsics
 from manyhands.real.twin import Twin, TwinConfig, TwinGap
+from manyhands.sim.dynamics import refresh_mass_constants
 from manyhands.sim.scene import look_at_quat
 
 TWIN_CAMERA = "twin_depth"
@@ -119,6 +120,7 @@ class TwinScene:
         geoms = np.flatnonzero(m.geom_bodyid == obj)
         m.body_mass[obj] *= gap.object_mass_scale
         m.body_inertia[obj] *= gap.object_mass_scale
+        refresh_mass_constants(m, mujoco.MjData(m))  # else the object keeps its compiled mass matrix
         m.geom_friction[geoms, 0] *= gap.object_friction_scale
         m.geom_solref[:, 0] = gap.contact_timeconst
         self.object_joint = "object_joint"

@@ -35,6 +35,7 @@ from manyhands.errors import UserError
 from manyhands.real.allegro_can import JOINT_NAMES, N_JOINTS, TORQUE_TO_PWM
 from manyhands.robots.allegro import DEFAULT_FORCE_LIMIT
 from manyhands.robots.xarm6 import HOME_ARM, build_xarm6_allegro
+from manyhands.sim.dynamics import refresh_mass_constants
 
 # Assumed: the model's motor limit (0.7 N m) is what the full-scale 1200 PWM counts give.
 NM_PER_PWM = DEFAULT_FORCE_LIMIT / TORQUE_TO_PWM[4]
@@ -114,6 +115,7 @@ class Twin:
         # Scaled after compiling: the spec's masses live on geoms, the model's on bodies.
         self.model.body_mass[:] *= gap.mass_scale
         self.model.body_inertia[:] *= gap.mass_scale
+        refresh_mass_constants(self.model, mujoco.MjData(self.model))  # the mass matrix follows the masses
         self.data = mujoco.MjData(self.model)
         m = self.model
         self._arm_qadr = np.array([m.jnt_qposadr[m.joint(j).id] for j in ARM_JOINTS])
