@@ -24,7 +24,8 @@ Variants (each a set of ``manyhands train`` flags on top of the defaults):
   overridden by this script's);
 * ``weighting``: mjrl's demo weight and surrogate alone; ``bc``: mjrl's BC (log std
   and output transforms) alone; ``init_std``: mjrl's initial log std alone;
-  ``baseline``: mjrl's value baseline alone.
+  ``baseline``: mjrl's value baseline alone; ``lambda0_0.01``: the paper's demo weight
+  with mjrl's lambda0 (10x smaller than the default).
 
 Runs are resumable: a finished run (its ``eval.json``) is kept, a partial one is
 resumed from its checkpoint. Usage::
@@ -57,6 +58,7 @@ VARIANTS: dict[str, list[str]] = {
     "bc": ["--bc-log-std", "demos", "--bc-transforms"],
     "init_std": ["--init-log-std", "0"],
     "baseline": ["--value-hidden", "128", "128", "--vf-features", "mjrl", "--vf-weight-decay", "1e-3"],
+    "lambda0_0.01": ["--lambda0", "0.01"],
 }
 LAST = 20  # iterations averaged for the final training figures
 
