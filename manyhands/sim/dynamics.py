@@ -60,7 +60,7 @@ class DynamicsRandomizer:
         self.scales = dict(scales)
         self._geoms, self._bodies, self._fingers = object_geoms, object_bodies, finger_actuators
         m = model
-        self._scratch = mujoco.MjData(model)  # for refresh_mass_constants, never the env's data
+        self._scratch: mujoco.MjData | None = None  # made when a draw first changes the masses
         self._nominal = {
             "friction": m.geom_friction[object_geoms].copy(),
             "mass": m.body_mass[object_bodies].copy(),
@@ -77,9 +77,14 @@ class DynamicsRandomizer:
         for name, scale in self.scales.items():
             values[name] = rng.uniform(*scale) if isinstance(scale, tuple) else scale
         m.geom_friction[self._geoms] = nominal["friction"] * values["object_friction"]
-        m.body_mass[self._bodies] = nominal["mass"] * values["object_density"]
-        m.body_inertia[self._bodies] = nominal["inertia"] * values["object_density"]
-        refresh_mass_constants(m, self._scratch)  # else the object keeps its nominal mass matrix
+        mass, inertia = nominal["mass"] * values["object_density"], nominal["inertia"] * values["object_density"]
+        # Only when they change (a fixed scale, the common case, writes the same values every
+        # reset): the mass matrix must follow them, but mj_setConst is not free.
+        if not (np.array_equal(m.body_mass[self._bodies], mass) and np.array_equal(m.body_inertia[self._bodies], inertia)):
+            m.body_mass[self._bodies], m.body_inertia[self._bodies] = mass, inertia
+            if self._scratch is None:
+                self._scratch = mujoco.MjData(model)  # for refresh_mass_constants, never the env's data
+            refresh_mass_constants(m, self._scratch)  # else the object keeps its compiled mass matrix
         # Position actuators: force = gain * ctrl + bias_p * q + bias_d * qdot, with
         # gain = kp = -bias_p and bias_d = -kd.
         m.actuator_gainprm[self._fingers, 0] = nominal["gain"] * values["finger_kp"]
